@@ -117,14 +117,12 @@ class LEASTValueHook(TensorDictModuleBase):
         self.terminated_key = terminated_key
         self.exploration_type = exploration_type
         self._vmap_critic = _vmap_func(critic, (0, 0), randomness="different") if critic_params.batch_dims else None
-        observation_keys = [key for key in critic.in_keys if key != action_key]
         self.in_keys = [
             *critic.in_keys,
             *(("next", key) if isinstance(key, str) else ("next", *key) for key in actor.in_keys),
             ("next", reward_key) if isinstance(reward_key, str) else ("next", *reward_key),
             ("next", terminated_key) if isinstance(terminated_key, str) else ("next", *terminated_key),
         ]
-        self._observation_keys = observation_keys
         self.out_keys = [LEAST_KEYS.q, LEAST_KEYS.td_error]
 
     @property
@@ -184,48 +182,43 @@ class LEASTValueHook(TensorDictModuleBase):
         SAC/REDQ's actor in deterministic mode. ``gamma`` defaults to the loss' value
         estimator's (read at every call). ``reduction`` defaults to ``"min"``.
         """
+        if not isinstance(loss, (TD3Loss, SACLoss, REDQLoss, DDPGLoss)):
+            raise ValueError(
+                "LEASTValueHook.from_loss expects a TD3Loss, SACLoss, REDQLoss or DDPGLoss, "
+                f"got {type(loss).__name__}; build LEASTValueHook(actor, critic, ...) directly."
+            )
         reduction = "min" if reduction is None else reduction
         if gamma is None:
             def gamma():  # noqa: E306 - read lazily: make_value_estimator may come later
                 return loss.value_estimator.gamma
-        value_key = loss.tensor_keys.state_action_value
+        keys = loss.tensor_keys
         common = dict(
             gamma=gamma,
             reduction=reduction,
-            action_key=loss.tensor_keys.action,
-            critic_value_key=value_key,
-            reward_key=loss.tensor_keys.reward,
-            terminated_key=loss.tensor_keys.terminated,
+            action_key=getattr(keys, "action", "action"),  # DDPGLoss names no action key
+            critic_value_key=keys.state_action_value,
+            reward_key=keys.reward,
+            terminated_key=keys.terminated,
         )
-        if isinstance(loss, TD3Loss):
-            return cls(
-                loss.actor_network, loss.qvalue_network,
-                critic_params=loss.qvalue_network_params,
-                target_critic_params=loss.target_qvalue_network_params,
-                actor_params=loss.target_actor_network_params,
-                **common,
-            )
+        if isinstance(loss, DDPGLoss):
+            critic, critic_params = loss.value_network, loss.value_network_params
+            target_critic_params = loss.target_value_network_params
+        else:
+            critic, critic_params = loss.qvalue_network, loss.qvalue_network_params
+            target_critic_params = loss.target_qvalue_network_params
         if isinstance(loss, (SACLoss, REDQLoss)):
             if isinstance(loss, SACLoss) and getattr(loss, "_version", 2) != 2:
                 raise ValueError("LEASTValueHook.from_loss supports SACLoss without a value network (v2)")
-            return cls(
-                loss.actor_network, loss.qvalue_network,
-                critic_params=loss.qvalue_network_params,
-                target_critic_params=loss.target_qvalue_network_params,
-                actor_params=loss.actor_network_params,
-                **common,
-            )
-        if isinstance(loss, DDPGLoss):
-            return cls(
-                loss.actor_network, loss.value_network,
-                critic_params=loss.value_network_params,
-                target_critic_params=loss.target_value_network_params,
-                actor_params=loss.target_actor_network_params,
-                **common,
-            )
-        raise ValueError(
-            "LEASTValueHook.from_loss expects a TD3Loss, SACLoss, REDQLoss or DDPGLoss, "
-            f"got {type(loss).__name__}; build LEASTValueHook(actor, critic, ...) directly."
+            actor_params = loss.actor_network_params  # no target actor: the live one, deterministic
+        else:
+            actor_params = loss.target_actor_network_params
+        return cls(
+            loss.actor_network,
+            critic,
+            critic_params=critic_params,
+            target_critic_params=target_critic_params,
+            actor_params=actor_params,
+            **common,
         )
 
     def __repr__(self) -> str:

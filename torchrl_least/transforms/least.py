@@ -55,8 +55,8 @@ class LEAST(Transform):
     ``("least", "q")``, ``("least", "td_error")``, ``("least", "threshold")`` (NaN where
     inactive), ``("least", "stopped")``, ``("least", "stop_rate")``.
 
-    Non-finite Q̂ or G never cuts: the step is counted in :attr:`num_nonfinite`, a
-    warning is issued once, and the value is stored as NaN (ignored by the statistics).
+    A step with a non-finite Q̂ or G never cuts: it is counted in :attr:`num_nonfinite`,
+    a warning is issued once, and both values are stored as NaN (ignored by the statistics).
 
     Args:
         value_hook: module writing ``("least", "q")`` and ``("least", "td_error")`` from a
@@ -312,10 +312,12 @@ class LEAST(Transform):
                 ) from err
         device = self.episode_traces.device
         values = torch.stack([q.reshape(num_envs), td_error.reshape(num_envs)]).to(device, torch.float32)
-        finite = torch.isfinite(values)
-        if not finite.all():
-            self._count_nonfinite(int((~finite.all(0)).sum()))
-            values = values.masked_fill(~finite, math.nan)
+        # A step whose Q̂ or G is not finite carries no information: both are dropped
+        # (stored as NaN, ignored by the statistics), and a NaN Q̂ never cuts.
+        nonfinite = ~torch.isfinite(values).all(0)
+        if nonfinite.any():
+            self._count_nonfinite(int(nonfinite.sum()))
+            values = values.masked_fill(nonfinite, math.nan)
         step = next_tensordict[self.step_count_key].reshape(num_envs).to(device) - 1
         if int(step.max()) >= self.max_episode_steps:
             raise ValueError(

@@ -1,0 +1,173 @@
+"""LEAST inside real TorchRL envs: specs, cuts as truncations, partial resets, errors."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from factories import ScriptedValues, make_td3_loss
+from tensordict import TensorDict
+from torchrl.envs import Compose, DoubleToFloat, GymEnv, ParallelEnv, SerialEnv, StepCounter, TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+from torchrl_least import LEAST, LEAST_KEYS, LEASTValueHook
+
+CHEETAH = "HalfCheetah-v5"
+
+
+def cheetah():
+    return GymEnv(CHEETAH)
+
+
+def test_check_env_specs_halfcheetah_with_value_hook():
+    base = cheetah()
+    hook = LEASTValueHook.from_loss(make_td3_loss(17, 6, base.action_spec))
+    env = TransformedEnv(base, Compose(DoubleToFloat(), StepCounter(1000), LEAST(hook, max_episode_steps=1000)))
+    check_env_specs(env, seed=0)
+    rollout = env.rollout(4)
+    for key in (LEAST_KEYS.q, LEAST_KEYS.td_error, LEAST_KEYS.threshold, LEAST_KEYS.stopped, LEAST_KEYS.stop_rate):
+        assert rollout["next", key].shape == (4, 1)
+    assert torch.isfinite(rollout["next", LEAST_KEYS.q]).all()
+    assert (rollout["next", LEAST_KEYS.td_error] >= 0).all()
+    assert torch.isnan(rollout["next", LEAST_KEYS.threshold]).all()  # not active yet
+
+
+@pytest.mark.parametrize("batched_env", [SerialEnv, ParallelEnv])
+def test_check_env_specs_batched(batched_env):
+    base = batched_env(2, cheetah)
+    try:
+        hook = LEASTValueHook.from_loss(make_td3_loss(17, 6, base.action_spec[0]))
+        env = TransformedEnv(base, Compose(DoubleToFloat(), StepCounter(1000), LEAST(hook, max_episode_steps=1000)))
+        check_env_specs(env, seed=0)
+        assert env.rollout(3)["next", LEAST_KEYS.q].shape == (2, 3, 1)
+    finally:
+        base.close()
+
+
+def scripted_env(num_envs: int, q_stream: torch.Tensor, max_steps: int = 10, **least_kwargs):
+    base = SerialEnv(num_envs, cheetah) if num_envs > 1 else cheetah()
+    least = LEAST(None, max_episode_steps=max_steps, **least_kwargs)
+    transforms = Compose(
+        DoubleToFloat(), StepCounter(max_steps), ScriptedValues(q_stream, torch.ones_like(q_stream)), least
+    )
+    return TransformedEnv(base, transforms), least
+
+
+def test_partial_reset_one_env_cut_the_other_goes_on():
+    steps = 40
+    q_stream = torch.ones(steps, 2)
+    q_stream[25, 0] = -100.0  # env 0 falls into a "dead end" at its 6th step of episode 3
+    env, least = scripted_env(2, q_stream, max_steps=10, init_episodes=1, max_episodes=4, entropy_gamma=None)
+    env.set_seed(0)
+    rollout = env.rollout(steps, break_when_any_done=False)
+    stopped = rollout["next", LEAST_KEYS.stopped].squeeze(-1)
+    assert stopped[0].tolist() == [t == 25 for t in range(steps)]
+    assert not stopped[1].any()
+    # a cut is a truncation, never a termination
+    assert rollout["next", "truncated"][0, 25].item() and rollout["next", "done"][0, 25].item()
+    assert not rollout["next", "terminated"].any()
+    # per-env step counters: env 0 restarts after the cut, env 1 keeps its 10-step rhythm
+    counts = rollout["next", "step_count"].squeeze(-1)
+    assert counts[1].tolist() == [t % 10 + 1 for t in range(steps)]
+    assert counts[0, 20:30].tolist() == [1, 2, 3, 4, 5, 6, 1, 2, 3, 4]
+    assert least.num_cuts == 1 and least.frames_saved == 10 - 6
+    # the reflection set saw both full episodes and the cut one
+    assert least.episodes_seen == 4 + 3 + 1
+    env.close()
+
+
+def test_cut_transition_still_bootstraps_in_td3_value_estimator():
+    steps = 12
+    q_stream = torch.ones(steps, 1)
+    q_stream[11] = -100.0
+    env, least = scripted_env(1, q_stream, max_steps=10, init_episodes=1, max_episodes=4, entropy_gamma=None)
+    rollout = env.rollout(steps, break_when_any_done=False)
+    cut = rollout[11]
+    assert cut["next", LEAST_KEYS.stopped].item() and not cut["next", "terminated"].item()
+
+    loss = make_td3_loss(17, 6, env.action_spec)
+    gamma, next_value = 0.99, 5.0
+    batch = torch.stack([cut.clone(), cut.clone()])
+    batch["next", "terminated"][1] = True  # the same transition, but a real termination
+    batch["next", "done"][1] = True
+    batch["next", "state_action_value"] = torch.full((2, 1), next_value)
+    target = loss.value_estimator.value_estimate(batch).squeeze(-1)
+    reward = batch["next", "reward"].squeeze(-1)
+    torch.testing.assert_close(target[0], reward[0] + gamma * next_value)  # cut: bootstraps
+    torch.testing.assert_close(target[1], reward[1])  # terminated: does not
+
+
+def test_missing_step_counter_is_a_clear_error():
+    env = TransformedEnv(cheetah(), Compose(DoubleToFloat(), LEAST(None, max_episode_steps=10)))
+    with pytest.raises(ValueError, match="StepCounter"):
+        env.observation_spec  # noqa: B018 - computing the spec runs the check
+    with pytest.raises(ValueError, match="StepCounter"):
+        env.reset()
+
+
+def test_episode_longer_than_max_episode_steps_is_a_clear_error():
+    q_stream = torch.ones(30, 1)
+    base = cheetah()
+    env = TransformedEnv(base, Compose(DoubleToFloat(), StepCounter(20), ScriptedValues(q_stream, q_stream),
+                                       LEAST(None, max_episode_steps=10)))
+    with pytest.raises(ValueError, match="max_episode_steps=10"):
+        env.rollout(15)
+
+
+def test_missing_values_without_hook_is_a_clear_error():
+    env = TransformedEnv(cheetah(), Compose(DoubleToFloat(), StepCounter(10), LEAST(None, max_episode_steps=10)))
+    with pytest.raises(KeyError, match="value_hook"):
+        env.rollout(2)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(init_episodes=10, max_episodes=5), "init_episodes must be <= max_episodes"),
+        (dict(omega_scale=0.0), "omega_scale"),
+        (dict(omega_scale=-1.0), "omega_scale"),
+        (dict(statistic="mode"), "statistic"),
+        (dict(start_frames=-1), "start_frames"),
+        (dict(entropy_gamma=-0.1), "entropy_gamma"),
+        (dict(entropy_every=0), "entropy_every"),
+        (dict(noise_window=0), "noise_window"),
+        (dict(early_step=0), "early_step"),
+        (dict(max_episode_steps=0), "max_episode_steps"),
+        (dict(entropy_bins=1), "entropy_bins"),
+    ],
+)
+def test_bad_arguments_raise_value_error(kwargs, match):
+    kwargs = {"max_episode_steps": 10, **kwargs}
+    with pytest.raises(ValueError, match=match):
+        LEAST(None, **kwargs)
+
+
+def test_value_hook_without_least_keys_is_rejected():
+    from tensordict.nn import TensorDictModule
+
+    module = TensorDictModule(torch.nn.Identity(), ["observation"], ["other"])
+    with pytest.raises(ValueError, match="value_hook must write"):
+        LEAST(module, max_episode_steps=10)
+
+
+def test_forward_outside_env_is_refused():
+    with pytest.raises(RuntimeError, match="TransformedEnv"):
+        LEAST(None, max_episode_steps=10)(TensorDict({}, []))
+
+
+def test_stop_rate_is_written_at_reset_and_read_by_policy():
+    q_stream = torch.ones(29, 1)
+    # episode 1 fills the set (t 0-9); episodes 2-4 are cut at their 3rd step; episode 5 runs in full
+    # (each lower than the last: with one active episode, the last cut sets the bar)
+    q_stream[[12, 15, 18], 0] = torch.tensor([-100.0, -200.0, -300.0])
+    env, least = scripted_env(1, q_stream, max_steps=10, init_episodes=1, max_episodes=4, entropy_gamma=None,
+                              noise_window=4, early_step=5)
+    rollout = env.rollout(29, break_when_any_done=False)
+    rate = rollout["next", LEAST_KEYS.stop_rate].squeeze(-1)
+    assert rate[:12].eq(0).all() and rate[12].item() == pytest.approx(1 / 2)
+    assert least.episodes_seen == 5
+    assert least.stop_rate == pytest.approx(3 / 4)
+    reset_td = env.reset()
+    assert reset_td[LEAST_KEYS.stop_rate].item() == pytest.approx(3 / 4)
+    assert math.isnan(reset_td[LEAST_KEYS.q].item())

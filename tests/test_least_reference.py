@@ -1,0 +1,292 @@
+"""LEAST's decisions equal an independent NumPy reference of DESIGN §3 on random streams.
+
+The transform is driven step by step through its ``_step`` / ``_reset`` hooks with
+hand-built tensordicts (a batch of envs with random terminations, a time limit, partial
+resets), so every ablation switch is checked on thousands of decisions.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_least import LEAST, LEAST_KEYS
+
+L = 20  # max_episode_steps
+
+
+class NumpyLEAST:
+    """A plain re-implementation of DESIGN §3, one env at a time, in float32."""
+
+    def __init__(self, *, start_frames, init_episodes, max_episodes, omega_scale, statistic,
+                 use_td_weight, clip_threshold, entropy_gamma, entropy_every, resize_step,
+                 noise_window, early_step, entropy_bins=32):
+        self.__dict__.update(locals())
+        self.q_episodes: list[np.ndarray] = []  # oldest first, each (L,)
+        self.td_episodes: list[np.ndarray] = []
+        self.active_size = init_episodes
+        self.frames = 0
+        self.next_entropy_frame = entropy_every
+        self.baseline = None
+        self.early_flags: list[bool] = []
+
+    def _active(self):
+        k = min(len(self.q_episodes), self.active_size)
+        return np.array(self.q_episodes[-k:]), np.array(self.td_episodes[-k:])
+
+    def _center(self, column):
+        column = column[~np.isnan(column)]
+        if column.size == 0:
+            return np.float32(np.nan)
+        if self.statistic == "mean":
+            return np.float32(column.astype(np.float64).mean())
+        return np.sort(column)[(column.size - 1) // 2]
+
+    def threshold(self, step, q, td):
+        if not (self.frames >= self.start_frames and len(self.q_episodes) >= self.init_episodes):
+            return np.float32(np.nan)
+        q_active, td_active = self._active()
+        eps = self._center(q_active[:, step])
+        if np.isnan(eps):
+            return np.float32(np.nan)
+        if self.use_td_weight:
+            td_center = self._center(td_active[:, step])
+            omega = np.float32(self.omega_scale) * td_center / np.maximum(td, np.float32(1e-8))
+            tau = omega * eps if eps >= 0 else eps / omega
+        else:
+            tau = eps
+        if self.clip_threshold:
+            column = q_active[:, step]
+            column = column[~np.isnan(column)]
+            tau = min(max(tau, column.min()), column.max())
+        return np.float32(tau)
+
+    def push(self, episodes):
+        """episodes: list of (q_trace, td_trace, length, early) in env order."""
+        stored = self.q_episodes[-self.max_episodes:]
+        new_real = []
+        for q_trace, _, length, _ in episodes:
+            real = np.full(L, np.nan, np.float32)
+            real[:length] = q_trace[:length]
+            new_real.append(real)
+        pool = np.array(stored + new_real) if stored or new_real else np.zeros((0, L))
+        with np.errstate(all="ignore"):
+            col_min = np.where(np.isnan(pool).all(0), np.nan, np.nanmin(np.where(np.isnan(pool), np.inf, pool), 0))
+        for (_, td_trace, length, early), real in zip(episodes, new_real):
+            filled = real.copy()
+            filled[length:] = col_min[length:]
+            td = np.full(L, np.nan, np.float32)
+            td[:length] = td_trace[:length]
+            self.q_episodes.append(filled.astype(np.float32))
+            self.td_episodes.append(td)
+            self.early_flags.append(early)
+        self.q_episodes = self.q_episodes[-self.max_episodes:]
+        self.td_episodes = self.td_episodes[-self.max_episodes:]
+
+    def after_step(self, num_envs):
+        self.frames += num_envs
+        if self.entropy_gamma is not None and self.frames >= self.next_entropy_frame:
+            if self.frames >= self.start_frames and len(self.q_episodes) >= self.init_episodes:
+                values = self._active()[0].ravel()
+                values = values[np.isfinite(values)]
+                if values.size == 0 or values.min() == values.max():
+                    entropy = 0.0
+                else:
+                    counts, _ = np.histogram(values, bins=self.entropy_bins, range=(values.min(), values.max()))
+                    p = counts[counts > 0] / counts.sum()
+                    entropy = float(-(p * np.log(p)).sum())
+                if self.baseline is None:
+                    self.baseline = entropy
+                elif entropy > (1 + self.entropy_gamma) * self.baseline:
+                    self.active_size = min(self.active_size + self.resize_step, self.max_episodes)
+                elif entropy < self.baseline / (1 + self.entropy_gamma):
+                    self.active_size = max(self.active_size - self.resize_step, self.init_episodes)
+            self.next_entropy_frame = (self.frames // self.entropy_every + 1) * self.entropy_every
+
+    @property
+    def stop_rate(self):
+        window = self.early_flags[-self.noise_window:]
+        return float(np.mean(window)) if window else 0.0
+
+
+def drive(transform, reference, q_stream, td_stream, terminate_stream):
+    """Run both through the same stream; returns (stops, ref_stops, thresholds, ref_thresholds)."""
+    steps_total, num_envs = q_stream.shape
+    step_count = torch.zeros(num_envs, 1, dtype=torch.long)
+    transform._reset(None, _reset_td(num_envs, step_count))
+    traces_q = np.full((num_envs, L), np.nan, np.float32)
+    traces_td = np.full((num_envs, L), np.nan, np.float32)
+    out = {k: np.zeros((steps_total, num_envs), dtype) for k, dtype in
+           [("stop", bool), ("ref_stop", bool), ("thr", np.float32), ("ref_thr", np.float32),
+            ("rate", np.float32), ("ref_rate", np.float32)]}
+    for t in range(steps_total):
+        next_count = step_count + 1
+        terminated = torch.from_numpy(terminate_stream[t]).view(num_envs, 1)
+        truncated = next_count >= L
+        next_td = TensorDict(
+            {
+                "step_count": next_count,
+                "terminated": terminated,
+                "truncated": truncated,
+                "done": terminated | truncated,
+                LEAST_KEYS.q: torch.from_numpy(q_stream[t]).view(num_envs, 1),
+                LEAST_KEYS.td_error: torch.from_numpy(td_stream[t]).view(num_envs, 1),
+            },
+            batch_size=[num_envs],
+        )
+        next_td = transform._step(TensorDict({"step_count": step_count}, [num_envs]), next_td)
+        out["stop"][t] = next_td[LEAST_KEYS.stopped].squeeze(-1).numpy()
+        out["thr"][t] = next_td[LEAST_KEYS.threshold].squeeze(-1).numpy()
+        out["rate"][t] = next_td[LEAST_KEYS.stop_rate].squeeze(-1).numpy()
+        assert not (next_td["terminated"] & ~terminated).any(), "LEAST must never set terminated"
+
+        finished = []
+        for b in range(num_envs):
+            i = int(step_count[b])
+            q, td = q_stream[t, b], td_stream[t, b]
+            finite = np.isfinite(q) and np.isfinite(td)
+            traces_q[b, i] = q if finite else np.nan
+            traces_td[b, i] = td if finite else np.nan
+            tau = reference.threshold(i, traces_q[b, i], traces_td[b, i])
+            stop = bool(np.isfinite(tau) and finite and q < tau)
+            out["ref_thr"][t, b], out["ref_stop"][t, b] = tau, stop
+            if stop or bool(terminated[b]) or i + 1 >= L:
+                finished.append((traces_q[b].copy(), traces_td[b].copy(), i + 1, stop and i < reference.early_step))
+                traces_q[b], traces_td[b] = np.nan, np.nan
+        if finished:
+            reference.push(finished)
+        reference.after_step(num_envs)
+        out["ref_rate"][t] = reference.stop_rate
+
+        done = next_td["done"]
+        step_count = torch.where(done, 0, next_count)
+        if done.any():
+            reset_td = _reset_td(num_envs, step_count)
+            transform._reset(TensorDict({"_reset": done}, [num_envs]), reset_td)
+    return out
+
+
+def _reset_td(num_envs, step_count):
+    return TensorDict({"step_count": step_count}, [num_envs])
+
+
+def make_stream(seed, steps_total=900, num_envs=3, nonfinite=False):
+    rng = np.random.default_rng(seed)
+    base = rng.normal(size=num_envs).astype(np.float32)
+    q = (base + 0.3 * rng.normal(size=(steps_total, num_envs))).astype(np.float32)
+    q += np.linspace(-1, 2, steps_total, dtype=np.float32)[:, None]  # the agent improves
+    td = np.abs(rng.normal(size=(steps_total, num_envs))).astype(np.float32) + 0.05
+    if nonfinite:
+        q[rng.random(q.shape) < 0.02] = np.nan
+        td[rng.random(td.shape) < 0.01] = np.inf
+    terminate = rng.random((steps_total, num_envs)) < 0.03
+    return q, td, terminate
+
+
+SWITCHES = list(itertools.product(["median", "mean"], [True, False], [True, False], [None, 0.05]))
+
+
+@pytest.mark.parametrize("statistic, use_td_weight, clip_threshold, entropy_gamma", SWITCHES)
+def test_decisions_match_numpy_reference(statistic, use_td_weight, clip_threshold, entropy_gamma):
+    config = dict(start_frames=60, init_episodes=5, max_episodes=12, omega_scale=0.7, statistic=statistic,
+                  use_td_weight=use_td_weight, clip_threshold=clip_threshold, entropy_gamma=entropy_gamma,
+                  entropy_every=30, resize_step=2, noise_window=7, early_step=8)
+    transform = LEAST(None, max_episode_steps=L, **config)
+    reference = NumpyLEAST(**config)
+    q, td, terminate = make_stream(seed=SWITCHES.index((statistic, use_td_weight, clip_threshold, entropy_gamma)))
+    out = drive(transform, reference, q, td, terminate)
+    np.testing.assert_array_equal(out["stop"], out["ref_stop"])
+    np.testing.assert_allclose(out["thr"], out["ref_thr"], rtol=1e-5, atol=1e-6, equal_nan=True)
+    np.testing.assert_allclose(out["rate"], out["ref_rate"], atol=1e-6)
+    # the stream is rich enough to exercise the rule: cuts, no-cuts, early cuts
+    assert 5 < out["stop"].sum() < out["stop"].size / 4
+    assert out["rate"].max() > 0
+    assert transform.num_cuts == out["stop"].sum()
+    assert transform.reflection_set.active_size == reference.active_size
+    if entropy_gamma is not None:
+        assert transform.entropy_baseline is not None
+
+
+def test_entropy_rule_resizes_the_active_set_both_ways():
+    config = dict(start_frames=0, init_episodes=3, max_episodes=10, omega_scale=0.5, statistic="median",
+                  use_td_weight=True, clip_threshold=True, entropy_gamma=0.05, entropy_every=10,
+                  resize_step=2, noise_window=5, early_step=5)
+    transform = LEAST(None, max_episode_steps=L, **config)
+    reference = NumpyLEAST(**config)
+    sizes = []
+    q, td, terminate = make_stream(seed=3, steps_total=1500, num_envs=2)
+    # alternate calm and noisy phases so the entropy crosses the baseline both ways
+    q[300:700] *= 8.0
+    q[1000:] = np.round(q[1000:])
+    original = transform._update_active_size
+
+    def spy():
+        original()
+        sizes.append(transform.reflection_set.active_size)
+
+    transform._update_active_size = spy
+    out = drive(transform, reference, q, td, terminate)
+    np.testing.assert_array_equal(out["stop"], out["ref_stop"])
+    assert max(sizes) > config["init_episodes"]
+    assert any(b < a for a, b in zip(sizes, sizes[1:])), "the active set never shrank"
+    assert transform.reflection_set.active_size == reference.active_size
+
+
+def test_nonfinite_values_never_cut_are_counted_and_warn_once():
+    config = dict(start_frames=0, init_episodes=3, max_episodes=6, omega_scale=0.5, statistic="median",
+                  use_td_weight=True, clip_threshold=True, entropy_gamma=None, entropy_every=10,
+                  resize_step=1, noise_window=5, early_step=5)
+    transform = LEAST(None, max_episode_steps=L, **config)
+    q, td, terminate = make_stream(seed=4, nonfinite=True)
+    with pytest.warns(RuntimeWarning, match="non-finite") as record:
+        out = drive(transform, NumpyLEAST(**config), q, td, terminate)
+    assert len([w for w in record if "non-finite" in str(w.message)]) == 1
+    bad = ~(np.isfinite(q) & np.isfinite(td))
+    assert not out["stop"][bad].any()
+    assert transform.num_nonfinite == bad.sum()
+    np.testing.assert_array_equal(out["stop"], out["ref_stop"])
+
+
+def test_nothing_is_cut_before_start_frames_or_init_episodes_but_all_is_recorded():
+    q, td, terminate = make_stream(seed=5, steps_total=400)
+    q[:] = -100.0  # anything active would cut everything
+    late = LEAST(None, max_episode_steps=L, start_frames=10_000, init_episodes=2, entropy_gamma=None)
+    few = LEAST(None, max_episode_steps=L, start_frames=0, init_episodes=10_000, max_episodes=10_000,
+                entropy_gamma=None)
+    for transform in (late, few):
+        config = dict(start_frames=transform.start_frames, init_episodes=transform.reflection_set.init_episodes,
+                      max_episodes=transform.reflection_set.max_episodes, omega_scale=0.5, statistic="median",
+                      use_td_weight=True, clip_threshold=True, entropy_gamma=None, entropy_every=10,
+                      resize_step=1, noise_window=5, early_step=5)
+        out = drive(transform, NumpyLEAST(**config), q, td, terminate)
+        assert not out["stop"].any()
+        assert np.isnan(out["thr"]).all()
+        assert transform.episodes_seen > 20
+        assert transform.reflection_set.num_stored == min(transform.episodes_seen, transform.reflection_set.max_episodes)
+
+
+def test_state_dict_round_trip_makes_the_same_decisions():
+    config = dict(start_frames=30, init_episodes=4, max_episodes=9, omega_scale=0.5, statistic="median",
+                  use_td_weight=True, clip_threshold=True, entropy_gamma=0.05, entropy_every=25,
+                  resize_step=2, noise_window=6, early_step=6)
+    q, td, terminate = make_stream(seed=6, steps_total=1200)
+    half = 600
+    original = LEAST(None, max_episode_steps=L, **config)
+    reference = NumpyLEAST(**config)
+    first = drive(original, reference, q[:half], td[:half], terminate[:half])
+    restored = LEAST(None, max_episode_steps=L, **config)
+    restored.load_state_dict(original.state_dict())
+    assert restored.frames_seen == original.frames_seen and restored.num_cuts == original.num_cuts
+    assert restored.stop_rate == original.stop_rate
+    # both continue on the same stream from a fresh reset (the drive helper resets first)
+    second_a = drive(original, reference, q[half:], td[half:], terminate[half:])
+    second_b = drive(restored, NumpyLEAST(**config), q[half:], td[half:], terminate[half:])
+    assert first["stop"].any() and second_a["stop"].any()
+    np.testing.assert_array_equal(second_a["stop"], second_b["stop"])
+    np.testing.assert_array_equal(second_a["thr"], second_b["thr"])
+    assert math.isclose(original.stop_rate, restored.stop_rate)

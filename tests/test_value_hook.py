@@ -1,0 +1,145 @@
+"""LEASTValueHook: live parameters, the hand-computed TD error, every supported loss."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from factories import make_ddpg_loss, make_redq_loss, make_sac_loss, make_td3_loss
+from tensordict import TensorDict
+from torchrl.data import Bounded
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_least import LEAST_KEYS, LEASTValueHook
+
+OBS, ACT, BATCH = 5, 2, 7
+SPEC = Bounded(-1.0, 1.0, shape=(ACT,))
+
+
+def transition(batch=BATCH, terminated=None):
+    td = TensorDict(observation=torch.randn(batch, OBS), action=torch.rand(batch, ACT) * 2 - 1, batch_size=[batch])
+    if terminated is None:
+        terminated = torch.zeros(batch, 1, dtype=torch.bool)
+        terminated[::3] = True
+    td["next"] = TensorDict(observation=torch.randn(batch, OBS), reward=torch.randn(batch, 1),
+                            terminated=terminated, batch_size=[batch])
+    return td
+
+
+def critic_values(loss, params, obs, action):
+    """Each critic run by hand with one slice of the stacked parameters."""
+    values = []
+    for j in range(params.batch_size[0] if params.batch_dims else 1):
+        p = params[j] if params.batch_dims else params
+        critic = loss.qvalue_network if hasattr(loss, "qvalue_network") else loss.value_network
+        with p.to_module(critic):
+            out = critic(TensorDict(observation=obs, action=action, batch_size=obs.shape[:1]))
+        values.append(out["state_action_value"].squeeze(-1))
+    return torch.stack(values)
+
+
+def test_td3_td_error_equals_hand_computation():
+    loss = make_td3_loss(OBS, ACT, SPEC)
+    hook = LEASTValueHook.from_loss(loss)
+    td = transition()
+    out = hook(td.clone())
+    q = critic_values(loss, loss.qvalue_network_params, td["observation"], td["action"]).min(0).values
+    with loss.target_actor_network_params.to_module(loss.actor_network):
+        next_action = loss.actor_network(td["next"].select("observation").clone())["action"]
+    next_q = critic_values(loss, loss.target_qvalue_network_params, td["next", "observation"], next_action).min(0).values
+    r, term = td["next", "reward"].squeeze(-1), td["next", "terminated"].squeeze(-1).float()
+    expected = (r + 0.99 * (1 - term) * next_q - q).abs()
+    torch.testing.assert_close(out[LEAST_KEYS.q].squeeze(-1), q)
+    torch.testing.assert_close(out[LEAST_KEYS.td_error].squeeze(-1), expected)
+    assert out[LEAST_KEYS.q].shape == (BATCH, 1)
+
+
+def test_q_follows_live_critic_parameters_and_needs_no_grad():
+    loss = make_td3_loss(OBS, ACT, SPEC)
+    hook = LEASTValueHook.from_loss(loss)
+    td = transition()
+    before = hook(td.clone())[LEAST_KEYS.q]
+    with torch.no_grad():
+        for p in loss.qvalue_network_params.values(True, True):
+            p.add_(0.5)
+    after = hook(td.clone())
+    assert not torch.allclose(before, after[LEAST_KEYS.q])
+    assert not after[LEAST_KEYS.q].requires_grad
+    # the target critic is separate: changing only the live one leaves G's target term alone
+    torch.testing.assert_close(
+        after[LEAST_KEYS.q].squeeze(-1),
+        critic_values(loss, loss.qvalue_network_params, td["observation"], td["action"]).min(0).values,
+    )
+
+
+def test_optimiser_step_is_seen_by_the_hook():
+    loss = make_td3_loss(OBS, ACT, SPEC)
+    hook = LEASTValueHook.from_loss(loss)
+    optim = torch.optim.Adam(loss.qvalue_network_params.values(True, True), lr=0.1)
+    td = transition()
+    before = hook(td.clone())[LEAST_KEYS.q]
+    batch = transition(batch=32)
+    batch["next", "done"] = batch["next", "terminated"].clone()
+    loss_td = loss(batch)
+    loss_td["loss_qvalue"].backward()
+    optim.step()
+    assert not torch.allclose(before, hook(td.clone())[LEAST_KEYS.q])
+
+
+def test_gamma_follows_the_value_estimator():
+    loss = make_td3_loss(OBS, ACT, SPEC)
+    hook = LEASTValueHook.from_loss(loss)
+    loss.make_value_estimator(gamma=0.5)
+    assert hook.gamma == pytest.approx(0.5)
+    assert LEASTValueHook.from_loss(loss, gamma=0.9).gamma == pytest.approx(0.9)
+
+
+@pytest.mark.parametrize("reduction", ["min", "mean"])
+def test_sac_and_redq_use_deterministic_actor_and_reduction(reduction):
+    for loss in (make_sac_loss(OBS, ACT, SPEC), make_redq_loss(OBS, ACT, SPEC, num_qvalue_nets=4)):
+        hook = LEASTValueHook.from_loss(loss, reduction=reduction)
+        td = transition()
+        out = hook(td.clone())
+        all_q = critic_values(loss, loss.qvalue_network_params, td["observation"], td["action"])
+        assert all_q.shape[0] == hook.num_critics
+        expected_q = all_q.min(0).values if reduction == "min" else all_q.mean(0)
+        torch.testing.assert_close(out[LEAST_KEYS.q].squeeze(-1), expected_q)
+        with set_exploration_type(ExplorationType.DETERMINISTIC), loss.actor_network_params.to_module(loss.actor_network):
+            next_action = loss.actor_network(td["next"].select("observation").clone())["action"]
+        next_all = critic_values(loss, loss.target_qvalue_network_params, td["next", "observation"], next_action)
+        next_q = next_all.min(0).values if reduction == "min" else next_all.mean(0)
+        r, term = td["next", "reward"].squeeze(-1), td["next", "terminated"].squeeze(-1).float()
+        torch.testing.assert_close(out[LEAST_KEYS.td_error].squeeze(-1), (r + 0.99 * (1 - term) * next_q - expected_q).abs())
+        # deterministic: two calls agree
+        torch.testing.assert_close(hook(td.clone())[LEAST_KEYS.td_error], out[LEAST_KEYS.td_error])
+
+
+def test_ddpg_single_critic():
+    loss = make_ddpg_loss(OBS, ACT)
+    hook = LEASTValueHook.from_loss(loss)
+    assert hook.num_critics == 1
+    td = transition()
+    out = hook(td.clone())
+    q = critic_values(loss, loss.value_network_params, td["observation"], td["action"])[0]
+    torch.testing.assert_close(out[LEAST_KEYS.q].squeeze(-1), q)
+    assert (out[LEAST_KEYS.td_error] >= 0).all()
+
+
+def test_bad_inputs():
+    loss = make_td3_loss(OBS, ACT, SPEC)
+    with pytest.raises(ValueError, match="reduction"):
+        LEASTValueHook.from_loss(loss, reduction="max")
+    with pytest.raises(ValueError, match="TD3Loss, SACLoss"):
+        LEASTValueHook.from_loss(torch.nn.Linear(1, 1))
+    with pytest.raises(ValueError, match="gamma"):
+        LEASTValueHook(loss.actor_network, loss.qvalue_network, critic_params=loss.qvalue_network_params,
+                       target_critic_params=loss.target_qvalue_network_params, gamma=1.5)
+    with pytest.raises(ValueError, match="target_critic_params"):
+        LEASTValueHook(loss.actor_network, loss.qvalue_network, critic_params=loss.qvalue_network_params,
+                       target_critic_params=loss.target_qvalue_network_params[0])
+
+
+def test_hook_state_dict_holds_no_copy_of_the_networks():
+    hook = LEASTValueHook.from_loss(make_td3_loss(OBS, ACT, SPEC))
+    assert len(hook.state_dict()) == 0
+    assert hook.in_keys[:2] == ["observation", "action"]
+    assert ("next", "reward") in hook.in_keys and ("next", "terminated") in hook.in_keys
