@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -33,8 +34,8 @@ def test_steps_no_episode_reached_have_no_threshold():
     push_one(rs, [1.0, 2.0], length=2)
     stats = rs.statistics(torch.tensor([1, 4]))
     assert stats.q_center[0] == 2.0
-    assert torch.isnan(stats.q_center[1]) and torch.isnan(stats.td_error_center[1])
-    assert torch.isnan(stats.q_min[1]) and torch.isnan(stats.q_max[1])
+    assert np.isnan(stats.q_center[1]) and np.isnan(stats.td_error_center[1])
+    assert np.isnan(stats.q_min[1]) and np.isnan(stats.q_max[1])
 
 
 def test_ring_keeps_newest_and_active_set_is_most_recent():
@@ -59,7 +60,8 @@ def test_vectorised_push_of_several_episodes_with_wrap():
     rows = rs.active_rows()
     # newest first: episodes 5, 4, 3, 2 of the batch; episode 5 was cut after one step
     assert rs.q_history[rows, 0].tolist() == [15.0, 12.0, 9.0, 6.0]
-    assert rs.q_history[rows[0], 1:].tolist() == [7.0, 8.0]  # column minima over stored ∪ new
+    # column minima over what was stored and everything pushed with it (episode 0 included)
+    assert rs.q_history[rows[0], 1:].tolist() == [1.0, 2.0]
 
 
 def test_statistics_of_several_steps_at_once():
@@ -84,8 +86,8 @@ def test_state_dict_round_trip():
     assert (restored.num_stored, restored.write_index, restored.active_size) == (4, 1, 3)
     steps = torch.tensor([0, 1, 2])
     for a, b in zip(rs.statistics(steps), restored.statistics(steps)):
-        torch.testing.assert_close(a, b, equal_nan=True)
-    assert restored.entropy().item() == pytest.approx(rs.entropy().item())
+        np.testing.assert_array_equal(a, b)
+    assert restored.entropy() == pytest.approx(rs.entropy())
 
 
 @pytest.mark.parametrize(

@@ -1,19 +1,22 @@
-"""Pure maths of LEAST: the stop threshold, the loss-ratio weight, the noise schedule.
+"""Pure maths of LEAST: column statistics, the stop threshold, the loss ratio, the noise schedule.
 
-Every function here is stateless and works on tensors of any batch shape, so it can be
-checked against a NumPy reference (see ``tests/test_functional.py``).
+The per-step functions work on NumPy arrays (CPU tensors convert without a copy): a
+decision is a dozen element-wise operations on a handful of numbers per env, and NumPy
+dispatches them several times faster than torch kernels on the CPU, which is what keeps
+LEAST far below one gradient update per step. :func:`adaptive_sigma` runs on the policy's
+side and stays in torch. Every function is stateless and checked against hand-made
+values and a loop-based reference in ``tests/``.
 """
 
 from __future__ import annotations
 
-import math
-
+import numpy as np
 import torch
 from torch import Tensor
 
 __all__ = [
-    "column_center",
-    "column_range",
+    "TINY_TD_ERROR",
+    "column_summary",
     "loss_ratio_weight",
     "stop_threshold",
     "stop_decision",
@@ -25,71 +28,79 @@ __all__ = [
 #: exactly does not produce an infinite weight.
 TINY_TD_ERROR = 1e-8
 
+_STATISTICS = ("median", "mean")
 
-def column_center(values: Tensor, statistic: str = "median") -> Tensor:
-    """Per-column central tendency of a ``(K, N)`` history, ignoring NaN entries.
 
-    ``"median"`` is the *lower* median (``torch.nanmedian``): with an even number of
-    entries it returns the smaller of the two middle values, so the threshold is always
-    a Q-value some stored episode actually had. A column with no finite entry gives NaN.
+def column_summary(values: np.ndarray, statistic: str = "median") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(center, min, max)`` along axis 0 of a ``(K, ...)`` history, ignoring NaN entries.
 
-    Args:
-        values: ``(K, N)`` tensor, NaN marks an empty slot.
-        statistic: ``"median"`` (the paper) or ``"mean"`` (the ablation of Fig. q_line).
+    ``"median"`` is the *lower* median: with an even number of entries it returns the
+    smaller of the two middle values, so a threshold is always a value some stored
+    episode had (as ``torch.nanmedian``). ``"mean"`` is the ablation of Fig. q_line.
+    A column with no finite entry gives NaN for all three.
+
+    Examples:
+        >>> import numpy as np
+        >>> history = np.array([[1.0, np.nan], [4.0, np.nan], [2.0, np.nan], [3.0, np.nan]])
+        >>> column_summary(history)
+        (array([ 2., nan]), array([ 1., nan]), array([ 4., nan]))
     """
+    if statistic not in _STATISTICS:
+        raise ValueError(f"statistic must be one of {_STATISTICS}, got {statistic!r}")
+    values = np.asarray(values)
+    trailing = values.shape[1:]
+    flat = values.reshape(values.shape[0], -1)
+    ordered = np.sort(flat, axis=0)  # NaN sort last
+    count = flat.shape[0] - np.isnan(flat).sum(axis=0)
+    last = np.maximum(count, 1) - 1  # an empty column reads row 0, which is NaN
+    columns = np.arange(flat.shape[1])
+    col_min, col_max = ordered[0], ordered[last, columns]
     if statistic == "median":
-        return torch.nanmedian(values, dim=0).values
-    if statistic == "mean":
-        return torch.nanmean(values, dim=0)
-    raise ValueError(f"statistic must be 'median' or 'mean', got {statistic!r}")
+        center = ordered[last // 2, columns]
+    else:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            center = np.nansum(flat, axis=0) / count
+    return center.reshape(trailing), col_min.reshape(trailing), col_max.reshape(trailing)
 
 
-def column_range(values: Tensor) -> tuple[Tensor, Tensor]:
-    """Per-column ``(min, max)`` of a ``(K, N)`` history, ignoring NaN; NaN where empty."""
-    empty = torch.isnan(values)
-    col_min = values.masked_fill(empty, math.inf).amin(dim=0)
-    col_max = values.masked_fill(empty, -math.inf).amax(dim=0)
-    no_entry = empty.all(dim=0)
-    nan = torch.full_like(col_min, math.nan)
-    return torch.where(no_entry, nan, col_min), torch.where(no_entry, nan, col_max)
-
-
-def loss_ratio_weight(
-    td_error_center: Tensor, td_error: Tensor, omega_scale: float = 0.5
-) -> Tensor:
-    """ω_i = omega_scale · center(B_G[:, i]) / max(G_i, tiny) (the paper's learning-potential weight).
+def loss_ratio_weight(td_error_center, td_error, omega_scale: float = 0.5) -> np.ndarray:
+    """ω_i = omega_scale · center(B_G[:, i]) / max(G_i, tiny): the paper's learning-potential weight.
 
     ``omega_scale`` is the paper's "scale of loss ratio ω" (Appendix B, default 0.5):
     with G_i at the historical median the threshold becomes ``omega_scale · ε_i``.
     """
-    return omega_scale * td_error_center / td_error.clamp_min(TINY_TD_ERROR)
+    return omega_scale * np.asarray(td_error_center) / np.maximum(td_error, TINY_TD_ERROR)
 
 
-def stop_threshold(
-    q_center: Tensor,
-    omega: Tensor | None = None,
-    q_min: Tensor | None = None,
-    q_max: Tensor | None = None,
-) -> Tensor:
+def stop_threshold(q_center, omega=None, q_min=None, q_max=None) -> np.ndarray:
     """τ_i of Eq. 2: ``ω·ε`` if ``ε ≥ 0`` else ``ε/ω``, clipped to ``[q_min, q_max]``.
 
     With ``omega=None`` this is the Q-only rule of Eq. 1 (τ = ε). Clipping to the
-    column's range is Appendix B's guard against extreme weights; pass ``q_min=q_max=None``
-    to disable it.
+    column's range is Appendix B's guard against extreme weights; leave ``q_min`` and
+    ``q_max`` out to disable it. NaN anywhere gives NaN: no threshold.
+
+    Examples:
+        >>> import numpy as np
+        >>> stop_threshold(np.array([4.0, -4.0]), np.array([0.5, 0.5]))
+        array([ 2., -8.])
+        >>> stop_threshold(np.array([4.0, -4.0]), np.array([4.0, 0.1]), np.array([-5.0, -5.0]), np.array([5.0, 5.0]))
+        array([ 5., -5.])
     """
+    q_center = np.asarray(q_center)
     if omega is None:
         threshold = q_center
     else:
-        threshold = torch.where(q_center >= 0, omega * q_center, q_center / omega)
+        # ω is floored like G so that ε/ω stays finite (ω = 0 only if every stored G was 0).
+        threshold = np.where(q_center >= 0, omega * q_center, q_center / np.maximum(omega, TINY_TD_ERROR))
     if q_min is not None and q_max is not None:
-        # torch.clamp propagates NaN bounds as NaN, which is what "no threshold" must be.
-        threshold = torch.maximum(torch.minimum(threshold, q_max), q_min)
+        threshold = np.minimum(np.maximum(threshold, q_min), q_max)  # propagates NaN bounds
     return threshold
 
 
-def stop_decision(q: Tensor, threshold: Tensor) -> Tensor:
-    """Stop where ``Q̂ < τ``; any NaN (no threshold, non-finite Q̂) means "go on"."""
-    return (q < threshold) & torch.isfinite(q) & torch.isfinite(threshold)
+def stop_decision(q, threshold) -> np.ndarray:
+    """Stop where ``Q̂ < τ``; a NaN threshold or a non-finite Q̂ means "go on"."""
+    q = np.asarray(q)
+    return np.isfinite(q) & (q < threshold)
 
 
 def adaptive_sigma(
@@ -99,7 +110,7 @@ def adaptive_sigma(
     temperature: float = 10.0,
     offset: float = 5.0,
 ) -> Tensor:
-    """Eq. noise: ``σ = clamp(σ̄ / (1 + exp(−β·temperature + offset)), σ*, σ̄)``.
+    """Eq. noise: ``σ = clamp(σ̄ / (1 + exp(−β·temperature + offset)), σ*, σ̄)``, in torch.
 
     With the defaults, β = 0 gives σ* (the algorithm's own noise), β = 0.5 gives σ̄/2
     and β = 1 gives about σ̄.
@@ -109,19 +120,16 @@ def adaptive_sigma(
     return sigma.clamp(min=sigma_min, max=sigma_max)
 
 
-def histogram_entropy(values: Tensor, bins: int = 32) -> Tensor:
-    """Shannon entropy (nats) of a fixed-bin histogram of the finite entries of ``values``.
+def histogram_entropy(values, bins: int = 32) -> float:
+    """Shannon entropy (nats) of a ``bins``-bin histogram of the finite entries of ``values``.
 
     The bins span the entries' own range, so the entropy measures how spread the
     reflection set is relative to itself (0 when every entry is equal or there are none).
     """
-    finite = values[torch.isfinite(values)]
-    if finite.numel() == 0:
-        return torch.zeros((), dtype=values.dtype, device=values.device)
-    low, high = finite.min(), finite.max()
-    if low == high:
-        return torch.zeros((), dtype=values.dtype, device=values.device)
-    counts = torch.histc(finite, bins=bins, min=float(low), max=float(high))
-    probs = counts / counts.sum()
-    probs = probs[probs > 0]
-    return -(probs * probs.log()).sum()
+    values = np.asarray(values)
+    finite = values[np.isfinite(values)]
+    if finite.size == 0 or finite.min() == finite.max():
+        return 0.0
+    counts, _ = np.histogram(finite, bins=bins, range=(finite.min(), finite.max()))
+    probs = counts[counts > 0] / counts.sum()
+    return float(-(probs * np.log(probs)).sum())

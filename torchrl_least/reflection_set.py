@@ -5,21 +5,22 @@ from __future__ import annotations
 import math
 from typing import Any, NamedTuple
 
+import numpy as np
 import torch
-from torch import Tensor, nn
+from torch import nn
 
-from torchrl_least.functional import column_center, column_range, histogram_entropy
+from torchrl_least.functional import column_summary, histogram_entropy
 
 __all__ = ["ReflectionSet", "ColumnStatistics"]
 
 
 class ColumnStatistics(NamedTuple):
-    """Statistics of the active reflection set at the requested intra-episode steps."""
+    """Statistics of the active reflection set at the requested intra-episode steps (NumPy)."""
 
-    q_center: Tensor
-    q_min: Tensor
-    q_max: Tensor
-    td_error_center: Tensor
+    q_center: np.ndarray
+    q_min: np.ndarray
+    q_max: np.ndarray
+    td_error_center: np.ndarray
 
 
 class ReflectionSet(nn.Module):
@@ -28,7 +29,7 @@ class ReflectionSet(nn.Module):
     Every finished episode is pushed newest first. The *active* set, on which every
     statistic is computed, is the ``active_size`` most recent episodes; its size moves
     between ``init_episodes`` and ``max_episodes`` with the entropy rule of §3.2.3
-    (:meth:`resize`).
+    (:meth:`resize`, driven by :class:`~torchrl_least.LEAST`).
 
     Fill rule (footnote of Eq. 1, resolved in DESIGN §3): positions after an episode's
     end are filled in ``B_Q`` with the column minimum over the stored episodes (and the
@@ -36,24 +37,29 @@ class ReflectionSet(nn.Module):
     later thresholds. In ``B_G`` they stay NaN and the median ignores them. A step no
     stored episode has reached stays NaN in both and has no threshold.
 
+    The histories are torch buffers (``state_dict`` saves them) that always live on the
+    CPU: they are small (``2 × max_episodes × L`` floats), and the per-step lookups run
+    as NumPy operations on views of them, which is several times cheaper than torch
+    kernel dispatch for a handful of numbers. Moving the module to another device is a
+    no-op for them.
+
     Args:
         max_episodes: capacity of the ring buffers (the largest active size).
         max_episode_steps: ``L``, the length of the longest episode.
         init_episodes: ``K``, the initial active size and the smallest one.
         resize_step: ``h``, how many episodes one entropy decision adds or removes.
-        device: where the histories live.
 
     Examples:
-        >>> import torch
+        >>> import numpy as np
         >>> rs = ReflectionSet(max_episodes=4, max_episode_steps=3, init_episodes=2)
-        >>> rs.push(torch.tensor([[1.0, 2.0, 3.0]]), torch.ones(1, 3), torch.tensor([3]))
-        >>> rs.push(torch.tensor([[5.0, 0.0, 0.0]]), torch.ones(1, 3), torch.tensor([1]))
+        >>> rs.push(np.array([[1.0, 2.0, 3.0]]), np.ones((1, 3)), np.array([3]))
+        >>> rs.push(np.array([[5.0, 0.0, 0.0]]), np.ones((1, 3)), np.array([1]))
         >>> rs.num_stored, rs.num_active
         (2, 2)
-        >>> rs.q_history[1]  # the episode cut after one step is filled with column minima
+        >>> rs.q_history[rs.active_rows()[0]]  # the episode cut after one step, filled
         tensor([5., 2., 3.])
-        >>> rs.statistics(torch.tensor([0, 2])).q_center  # lower median
-        tensor([1., 3.])
+        >>> rs.statistics(np.array([0, 2])).q_center  # lower median
+        array([1., 3.], dtype=float32)
     """
 
     def __init__(
@@ -62,7 +68,6 @@ class ReflectionSet(nn.Module):
         max_episode_steps: int,
         init_episodes: int,
         resize_step: int = 10,
-        device: torch.device | str | None = None,
     ) -> None:
         super().__init__()
         _check_positive_int("max_episodes", max_episodes)
@@ -80,26 +85,30 @@ class ReflectionSet(nn.Module):
         self.resize_step = resize_step
         # One tensor for both sets, so a step's lookup is a single gather:
         # history[0] is B_Q, history[1] is B_G.
-        self.register_buffer(
-            "history",
-            torch.full((2, max_episodes, max_episode_steps), math.nan, device=device),
-        )
-        self.register_buffer(
-            "episode_lengths", torch.zeros(max_episodes, dtype=torch.long, device=device)
-        )
+        self.register_buffer("history", torch.full((2, max_episodes, max_episode_steps), math.nan))
+        self._history = self.history.numpy()  # the view every lookup goes through
+        self.register_buffer("episode_lengths", torch.zeros(max_episodes, dtype=torch.long))
         self.num_stored = 0
         self.write_index = 0  # the slot the next episode goes into
         self.active_size = init_episodes
-        self._active_rows: Tensor | None = None
+        self._active_rows: np.ndarray | slice | None = None
+
+    def _apply(self, fn, recurse=True):
+        # The histories stay on the CPU (see the class docstring).
+        if fn(torch.zeros(())).device.type != "cpu":
+            return self
+        super()._apply(fn, recurse)
+        self._history = self.history.numpy()
+        return self
 
     # -- views ---------------------------------------------------------------------------
     @property
-    def q_history(self) -> Tensor:
-        """``B_Q`` in storage order (use :meth:`active_rows` for the newest-first order)."""
+    def q_history(self) -> torch.Tensor:
+        """``B_Q`` in storage order (index with :meth:`active_rows` for the active set)."""
         return self.history[0]
 
     @property
-    def td_error_history(self) -> Tensor:
+    def td_error_history(self) -> torch.Tensor:
         """``B_G`` in storage order."""
         return self.history[1]
 
@@ -108,54 +117,58 @@ class ReflectionSet(nn.Module):
         """How many episodes the statistics use: ``min(num_stored, active_size)``."""
         return min(self.num_stored, self.active_size)
 
-    def active_rows(self) -> Tensor:
+    def active_rows(self) -> np.ndarray:
         """Storage rows of the active episodes, newest first."""
+        offsets = np.arange(self.num_active)
+        return (self.write_index - 1 - offsets) % self.max_episodes
+
+    def _active_index(self) -> np.ndarray | slice:
+        """Rows of the active set as cheaply as possible: a slice whenever they are contiguous."""
         if self._active_rows is None:
-            newest = self.write_index - 1
-            offsets = torch.arange(self.num_active, device=self.history.device)
-            self._active_rows = (newest - offsets) % self.max_episodes
+            start = (self.write_index - self.num_active) % self.max_episodes
+            if start + self.num_active <= self.max_episodes:
+                self._active_rows = slice(start, start + self.num_active)
+            else:
+                self._active_rows = self.active_rows()
         return self._active_rows
 
     # -- updates -------------------------------------------------------------------------
-    def push(self, q_traces: Tensor, td_error_traces: Tensor, lengths: Tensor) -> None:
-        """Store ``n`` finished episodes (``(n, L)`` traces, ``(n,)`` lengths), newest last.
+    def push(self, q_traces, td_error_traces, lengths) -> None:
+        """Store ``n`` finished episodes (``(n, L)`` traces, ``(n,)`` lengths), the last one newest.
 
         Entries at or after an episode's length are ignored and replaced by the fill rule.
         """
+        q_traces = np.asarray(q_traces, dtype=np.float32)
+        td_error_traces = np.asarray(td_error_traces, dtype=np.float32)
+        lengths = np.asarray(lengths)
         if q_traces.ndim != 2 or q_traces.shape[1] != self.max_episode_steps:
             raise ValueError(
-                f"q_traces must have shape (n, {self.max_episode_steps}), got {tuple(q_traces.shape)}"
+                f"q_traces must have shape (n, {self.max_episode_steps}), got {q_traces.shape}"
             )
         if td_error_traces.shape != q_traces.shape:
             raise ValueError(
-                f"td_error_traces must have the shape of q_traces {tuple(q_traces.shape)}, "
-                f"got {tuple(td_error_traces.shape)}"
+                f"td_error_traces must have the shape of q_traces {q_traces.shape}, got {td_error_traces.shape}"
             )
         num_new = q_traces.shape[0]
+        if lengths.shape != (num_new,):
+            raise ValueError(f"lengths must have shape ({num_new},), got {lengths.shape}")
         if num_new == 0:
             return
-        if lengths.shape != (num_new,):
-            raise ValueError(f"lengths must have shape ({num_new},), got {tuple(lengths.shape)}")
+        past_end = np.arange(self.max_episode_steps) >= lengths[:, None]
+        q_traces = np.where(past_end, np.nan, q_traces)
+        td_error_traces = np.where(past_end, np.nan, td_error_traces)
+        if past_end.any():
+            pool = np.concatenate([self._history[0, : self.num_stored], q_traces])
+            _, column_min, _ = column_summary(pool)
+            q_traces = np.where(past_end, column_min, q_traces)
         if num_new > self.max_episodes:  # only the newest fit
             q_traces, td_error_traces = q_traces[-self.max_episodes :], td_error_traces[-self.max_episodes :]
-            lengths = lengths[-self.max_episodes :]
-            num_new = self.max_episodes
-        device = self.history.device
-        q_traces = q_traces.to(device)
-        td_error_traces = td_error_traces.to(device)
-        lengths = lengths.to(device)
-        steps = torch.arange(self.max_episode_steps, device=device)
-        past_end = steps >= lengths.unsqueeze(-1)
-        q_traces = q_traces.masked_fill(past_end, math.nan)
-        td_error_traces = td_error_traces.masked_fill(past_end, math.nan)
-        if past_end.any():
-            stored_q = self.q_history[: self.num_stored] if self.num_stored < self.max_episodes else self.q_history
-            column_min, _ = column_range(torch.cat([stored_q, q_traces], dim=0))
-            q_traces = torch.where(past_end, column_min.expand_as(q_traces), q_traces)
-        rows = (self.write_index + torch.arange(num_new, device=device)) % self.max_episodes
-        self.history[0, rows] = q_traces
-        self.history[1, rows] = td_error_traces
-        self.episode_lengths[rows] = lengths
+            lengths, num_new = lengths[-self.max_episodes :], self.max_episodes
+        rows = (self.write_index + np.arange(num_new)) % self.max_episodes
+        history = self._history
+        history[0, rows] = q_traces
+        history[1, rows] = td_error_traces
+        self.episode_lengths.numpy()[rows] = lengths
         self.write_index = (self.write_index + num_new) % self.max_episodes
         self.num_stored = min(self.num_stored + num_new, self.max_episodes)
         self._active_rows = None
@@ -172,19 +185,16 @@ class ReflectionSet(nn.Module):
         return new_size
 
     # -- statistics ------------------------------------------------------------------------
-    def statistics(self, steps: Tensor, statistic: str = "median") -> ColumnStatistics:
-        """Center of ``B_Q`` and ``B_G`` and range of ``B_Q`` at each of ``steps`` (``(N,)`` long)."""
-        # Columns first (max_episodes × N), then rows: never copies an L-wide slice.
-        columns = self.history.index_select(2, steps).index_select(1, self.active_rows())
-        num_active = columns.shape[1]
-        centers = column_center(columns.transpose(0, 1).reshape(num_active, -1), statistic)
-        q_center, td_error_center = centers.view(2, -1)
-        q_min, q_max = column_range(columns[0])
-        return ColumnStatistics(q_center, q_min, q_max, td_error_center)
+    def statistics(self, steps, statistic: str = "median") -> ColumnStatistics:
+        """Center of ``B_Q`` and ``B_G`` and range of ``B_Q`` at each of ``steps`` (``(N,)`` ints)."""
+        # Columns first (max_episodes × N), then the active rows: never copies an L-wide slice.
+        columns = self._history[:, :, np.asarray(steps)][:, self._active_index()]
+        center, col_min, col_max = column_summary(columns.swapaxes(0, 1), statistic)
+        return ColumnStatistics(center[0], col_min[0], col_max[0], center[1])
 
-    def entropy(self, bins: int = 32) -> Tensor:
+    def entropy(self, bins: int = 32) -> float:
         """H(B_Q) of the active set: entropy of a ``bins``-bin histogram of its entries."""
-        return histogram_entropy(self.q_history.index_select(0, self.active_rows()), bins=bins)
+        return histogram_entropy(self._history[0, self._active_index()], bins=bins)
 
     # -- state -----------------------------------------------------------------------------
     def get_extra_state(self) -> dict[str, Any]:

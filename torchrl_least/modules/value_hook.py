@@ -14,6 +14,7 @@ from torchrl.objectives import DDPGLoss, LossModule, REDQLoss, SACLoss, TD3Loss
 from torchrl.objectives.utils import _vmap_func
 
 from torchrl_least.keys import LEAST_KEYS
+from torchrl_least.modules._fused import fused_mlp_forward
 
 __all__ = ["LEASTValueHook"]
 
@@ -117,6 +118,12 @@ class LEASTValueHook(TensorDictModuleBase):
         self.terminated_key = terminated_key
         self.exploration_type = exploration_type
         self._vmap_critic = _vmap_func(critic, (0, 0), randomness="different") if critic_params.batch_dims else None
+        self._fused_critic = fused_mlp_forward(critic)
+        # π with parameters other than its own (TD3's target actor) is fused too when it is a
+        # plain MLP; a probabilistic actor runs as a module in its deterministic mode.
+        self._fused_actor = fused_mlp_forward(actor) if actor_params is not None else None
+        if actor_params is not None and _same_tensors(actor_params, actor):
+            self.__dict__["_actor_params"] = None
         self.in_keys = [
             *critic.in_keys,
             *(("next", key) if isinstance(key, str) else ("next", *key) for key in actor.in_keys),
@@ -136,6 +143,8 @@ class LEASTValueHook(TensorDictModuleBase):
 
     def _critic_values(self, tensordict: TensorDictBase, params: TensorDictBase) -> Tensor:
         """``(num_critics, *batch)`` values of the critics at ``tensordict``'s (s, a)."""
+        if self._fused_critic is not None:
+            return self._fused_critic(tensordict, params).squeeze(-1)
         inputs = tensordict.select(*self._critic.in_keys)
         if self._vmap_critic is None:
             with params.to_module(self._critic):
@@ -152,12 +161,15 @@ class LEASTValueHook(TensorDictModuleBase):
         transition = tensordict if device is None or tensordict.device == device else tensordict.to(device)
         q = self._reduce(self._critic_values(transition, self._critic_params))
         next_td = transition["next"].select(*self._actor.in_keys)
-        with set_exploration_type(self.exploration_type):
-            if self._actor_params is None:
-                next_td = self._actor(next_td)
-            else:
-                with self._actor_params.to_module(self._actor):
+        if self._fused_actor is not None:
+            next_td.set(self.action_key, self._fused_actor(next_td, self._actor_params)[0])
+        else:
+            with set_exploration_type(self.exploration_type):
+                if self._actor_params is None:
                     next_td = self._actor(next_td)
+                else:
+                    with self._actor_params.to_module(self._actor):
+                        next_td = self._actor(next_td)
         next_value = self._reduce(self._critic_values(next_td, self._target_critic_params))
         reward = transition["next", self.reward_key].reshape(q.shape)
         not_terminated = (~transition["next", self.terminated_key]).reshape(q.shape)
@@ -226,3 +238,10 @@ class LEASTValueHook(TensorDictModuleBase):
             f"{type(self).__name__}(num_critics={self.num_critics}, reduction={self.reduction!r}, "
             f"out_keys={self.out_keys})"
         )
+
+
+def _same_tensors(params: TensorDictBase, module: TensorDictModuleBase) -> bool:
+    """Whether ``params`` are ``module``'s own parameters (then no swap is needed)."""
+    own = {p.data_ptr() for p in module.parameters()}
+    leaves = list(params.values(True, True))
+    return bool(leaves) and all(leaf.data_ptr() in own for leaf in leaves)

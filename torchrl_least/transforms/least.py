@@ -2,29 +2,46 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 from typing import Any
 
+import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import Tensor
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
-from torchrl_least.functional import (
-    loss_ratio_weight,
-    stop_decision,
-    stop_threshold,
-)
+from torchrl_least.functional import loss_ratio_weight, stop_decision, stop_threshold
 from torchrl_least.keys import LEAST_KEYS
 from torchrl_least.reflection_set import ReflectionSet, _check_positive_int
 
-__all__ = ["LEAST"]
+__all__ = ["LEAST", "LEASTCounters"]
 
 _STATISTICS = ("median", "mean")
+
+
+@dataclasses.dataclass
+class LEASTCounters:
+    """The transform's scalar state: plain ints and floats, cheap to update every step.
+
+    Saved by ``LEAST.state_dict()`` (through ``get_extra_state``).
+    """
+
+    frames_seen: int = 0
+    episodes_seen: int = 0
+    num_cuts: int = 0
+    frames_saved: int = 0
+    num_nonfinite: int = 0
+    entropy_baseline: float | None = None
+    last_entropy: float = math.nan
+    next_entropy_frame: int = 0
+    window_filled: int = 0  # how many of the noise window's slots hold an episode
+    window_index: int = 0  # the slot the next finished episode goes into
 
 
 class LEAST(Transform):
@@ -176,62 +193,88 @@ class LEAST(Transform):
             init_episodes=init_episodes,
             resize_step=resize_step,
         )
-        # In-progress episodes, (2, num_envs, L): row 0 Q̂, row 1 G. Sized at the first reset.
-        self.register_buffer("episode_traces", torch.full((2, 0, max_episode_steps), math.nan))
+        # In-progress episodes, sized at the first reset.
+        self._set_traces(torch.full((2, 0, max_episode_steps), math.nan))
         # Whether each of the last `noise_window` episodes was cut before `early_step`.
         self.register_buffer("early_cut_window", torch.zeros(noise_window, dtype=torch.bool))
 
         # Counters: plain ints (cheap in the hot path), saved through get_extra_state.
-        self.frames_seen = 0
-        self.episodes_seen = 0
-        self.num_cuts = 0
-        self.frames_saved = 0
-        self.num_nonfinite = 0
-        self.entropy_baseline = entropy_baseline
-        self.last_entropy = math.nan
-        self.next_entropy_frame = entropy_every
-        self.window_filled = 0
-        self.window_index = 0
+        self.counters = LEASTCounters(entropy_baseline=entropy_baseline, next_entropy_frame=entropy_every)
         self._warned_nonfinite = False
-        self._stop_rate_cache: Tensor | None = None
+        self._stop_rate_cache: float | None = None
+        self._active_latch = False
 
     # -- public state ------------------------------------------------------------------------
     @property
     def active(self) -> bool:
         """Whether LEAST may cut now (``start_frames`` seen, ``init_episodes`` stored)."""
         return (
-            self.frames_seen >= self.start_frames
+            self.counters.frames_seen >= self.start_frames
             and self.reflection_set.num_stored >= self.reflection_set.init_episodes
         )
 
     @property
+    def frames_seen(self) -> int:
+        """Env steps seen (summed over the batch)."""
+        return self.counters.frames_seen
+
+    @property
+    def num_cuts(self) -> int:
+        """Episodes LEAST cut."""
+        return self.counters.num_cuts
+
+    @property
+    def frames_saved(self) -> int:
+        """Env steps the cut episodes would still have run to the time limit."""
+        return self.counters.frames_saved
+
+    @property
+    def episodes_seen(self) -> int:
+        """Finished episodes pushed into the reflection sets."""
+        return self.counters.episodes_seen
+
+    @property
+    def num_nonfinite(self) -> int:
+        """Steps whose Q̂ or G was not finite (never cut, stored as NaN)."""
+        return self.counters.num_nonfinite
+
+    @property
+    def entropy_baseline(self) -> float | None:
+        """H̄ of the entropy rule (``None`` until first measured)."""
+        return self.counters.entropy_baseline
+
+    def _stop_rate_value(self) -> float:
+        if self._stop_rate_cache is None:
+            self._stop_rate_cache = self.stop_rate
+        return self._stop_rate_cache
+
+    @property
     def stop_rate(self) -> float:
         """β: fraction of the last ``noise_window`` finished episodes cut before ``early_step``."""
-        if self.window_filled == 0:
+        if self.counters.window_filled == 0:
             return 0.0
-        return self.early_cut_window[: self.window_filled].float().mean().item()
+        return self.early_cut_window[: self.counters.window_filled].float().mean().item()
 
     def get_extra_state(self) -> dict[str, Any]:
-        return {
-            name: getattr(self, name)
-            for name in (
-                "frames_seen", "episodes_seen", "num_cuts", "frames_saved", "num_nonfinite",
-                "entropy_baseline", "last_entropy", "next_entropy_frame", "window_filled",
-                "window_index",
-            )
-        }
+        return dataclasses.asdict(self.counters)
 
     def set_extra_state(self, state: dict[str, Any]) -> None:
-        for name, value in state.items():
-            setattr(self, name, value)
+        self.counters = LEASTCounters(**state)
         self._stop_rate_cache = None
+        self._active_latch = False
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         # The in-progress traces are sized by the env batch, unknown at construction.
         traces = state_dict.get(prefix + "episode_traces")
         if traces is not None and traces.shape != self.episode_traces.shape:
-            self.episode_traces = torch.empty_like(traces, device=self.episode_traces.device)
+            self._set_traces(torch.empty_like(traces, device="cpu"))
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    def _set_traces(self, traces: Tensor) -> None:
+        """(Re)allocate the in-progress traces, ``(2, num_envs, L)``: row 0 Q̂, row 1 G."""
+        self.register_buffer("episode_traces", traces)
+        self._traces = traces.numpy()  # the hot path writes through this view
+        self._env_index = np.arange(traces.shape[1])
 
     # -- specs ---------------------------------------------------------------------------------
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
@@ -274,28 +317,22 @@ class LEAST(Transform):
             )
         batch_shape = tensordict_reset.batch_size
         num_envs = batch_shape.numel()
-        if self.episode_traces.shape[1] != num_envs:
-            self.episode_traces = torch.full(
-                (2, num_envs, self.max_episode_steps), math.nan, device=self.episode_traces.device
-            )
+        if self._traces.shape[1] != num_envs:
+            self._set_traces(torch.full((2, num_envs, self.max_episode_steps), math.nan))
         reset = None if tensordict is None else tensordict.get("_reset", None)
+        traces = self._traces
         if reset is None:
-            self.episode_traces.fill_(math.nan)
+            traces.fill(math.nan)
         else:
             # An episode that ends with done was stored at its last step; what remains is
             # an unfinished episode the caller abandoned, so it is dropped.
-            self.episode_traces[:, reset.reshape(num_envs).to(self.episode_traces.device)] = math.nan
-        nan = torch.full((*batch_shape, 1), math.nan, device=tensordict_reset.device)
-        self._write_outputs(
-            tensordict_reset, q=nan, td_error=nan, threshold=nan,
-            stopped=torch.zeros(nan.shape, dtype=torch.bool, device=nan.device),
-        )
+            traces[:, _numpy(reset).reshape(num_envs)] = math.nan
+        nan = np.full(num_envs, math.nan, dtype=np.float32)
+        self._write_outputs(tensordict_reset, nan, nan, nan, np.zeros(num_envs, dtype=bool))
         return tensordict_reset
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        batch_shape = next_tensordict.batch_size
-        num_envs = batch_shape.numel()
-        out_device = next_tensordict.device
+        num_envs = next_tensordict.batch_size.numel()
         if self.value_hook is not None:
             transition = tensordict.exclude("next")
             transition.set("next", next_tensordict)
@@ -310,58 +347,48 @@ class LEAST(Transform):
                     "from the step output, and they are missing: pass value_hook=LEASTValueHook(...) "
                     "or add a transform that writes them before LEAST."
                 ) from err
-        device = self.episode_traces.device
-        values = torch.stack([q.reshape(num_envs), td_error.reshape(num_envs)]).to(device, torch.float32)
-        # A step whose Q̂ or G is not finite carries no information: both are dropped
-        # (stored as NaN, ignored by the statistics), and a NaN Q̂ never cuts.
-        nonfinite = ~torch.isfinite(values).all(0)
-        if nonfinite.any():
+        traces = self._traces
+        if traces.shape[1] != num_envs:
+            raise RuntimeError("LEAST saw a step before any reset: reset the env first.")
+        values = np.empty((2, num_envs), dtype=np.float32)
+        values[0] = _numpy(q).reshape(num_envs)
+        values[1] = _numpy(td_error).reshape(num_envs)
+        if not np.isfinite(values).all():
+            # A step whose Q̂ or G is not finite carries no information: both are dropped
+            # (stored as NaN, ignored by the statistics), and a NaN Q̂ never cuts.
+            nonfinite = ~np.isfinite(values).all(0)
             self._count_nonfinite(int(nonfinite.sum()))
-            values = values.masked_fill(nonfinite, math.nan)
-        step = next_tensordict[self.step_count_key].reshape(num_envs).to(device) - 1
-        if int(step.max()) >= self.max_episode_steps:
+            values[:, nonfinite] = math.nan
+        step = _numpy(next_tensordict[self.step_count_key]).reshape(num_envs) - 1
+        if step.max() >= self.max_episode_steps:
             raise ValueError(
                 f"an episode reached step {int(step.max()) + 1} but max_episode_steps="
                 f"{self.max_episode_steps}: set StepCounter(max_steps={self.max_episode_steps}) "
                 "or raise max_episode_steps."
             )
-        if self.episode_traces.shape[1] != num_envs:
-            raise RuntimeError("LEAST saw a step before any reset: reset the env first.")
-        env_index = torch.arange(num_envs, device=device)
-        self.episode_traces[:, env_index, step] = values
+        traces[:, self._env_index, step] = values
 
-        if self.active:
+        if self._active_latch or self.active:
+            if not self._active_latch:  # once active, always active (Module.__setattr__ is slow)
+                self._active_latch = True
             threshold = self._threshold(step, values[0], values[1])
             stopped = stop_decision(values[0], threshold)
         else:
-            threshold = torch.full((num_envs,), math.nan, device=device)
-            stopped = torch.zeros(num_envs, dtype=torch.bool, device=device)
+            threshold = np.full(num_envs, math.nan, dtype=np.float32)
+            stopped = np.zeros(num_envs, dtype=bool)
 
-        done = next_tensordict[self.done_key].reshape(num_envs).to(device)
-        if stopped.any():
-            stopped_out = stopped.view(*batch_shape, 1).to(out_device)
-            for key in (self.truncated_key, self.done_key):
-                next_tensordict.set(key, next_tensordict[key] | stopped_out)
-            num_cut = int(stopped.sum())
-            self.num_cuts += num_cut
-            self.frames_saved += int((self.max_episode_steps - 1 - step[stopped]).sum())
-            done = done | stopped
-        if done.any():
-            self._store_finished(done, step, stopped)
+        finished = _numpy(next_tensordict[self.done_key]).reshape(num_envs) | stopped
+        if finished.any():
+            if stopped.any():
+                self._cut(next_tensordict, stopped, step)
+            self._store_finished(finished, step, stopped)
 
-        self.frames_seen += num_envs
-        if self.entropy_gamma is not None and self.frames_seen >= self.next_entropy_frame:
+        self.counters.frames_seen += num_envs
+        if self.entropy_gamma is not None and self.counters.frames_seen >= self.counters.next_entropy_frame:
             self._update_active_size()
-            self.next_entropy_frame = (self.frames_seen // self.entropy_every + 1) * self.entropy_every
+            self.counters.next_entropy_frame = (self.counters.frames_seen // self.entropy_every + 1) * self.entropy_every
 
-        shape = (*batch_shape, 1)
-        self._write_outputs(
-            next_tensordict,
-            q=values[0].view(shape),
-            td_error=values[1].view(shape),
-            threshold=threshold.view(shape),
-            stopped=stopped.view(shape),
-        )
+        self._write_outputs(next_tensordict, values[0], values[1], threshold, stopped)
         return next_tensordict
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -369,8 +396,16 @@ class LEAST(Transform):
             "LEAST decides inside an env step; use it in a TransformedEnv, not on stored data."
         )
 
+    def _apply(self, fn, recurse=True):
+        # The statistics stay on the CPU (see ReflectionSet); outputs follow the env's device.
+        if fn(torch.zeros(())).device.type != "cpu":
+            return self
+        super()._apply(fn, recurse)
+        self._set_traces(self.episode_traces)
+        return self
+
     # -- internals -----------------------------------------------------------------------------
-    def _threshold(self, step: Tensor, q: Tensor, td_error: Tensor) -> Tensor:
+    def _threshold(self, step: np.ndarray, q: np.ndarray, td_error: np.ndarray) -> np.ndarray:
         stats = self.reflection_set.statistics(step, self.statistic)
         omega = (
             loss_ratio_weight(stats.td_error_center, td_error, self.omega_scale)
@@ -381,37 +416,46 @@ class LEAST(Transform):
             return stop_threshold(stats.q_center, omega, stats.q_min, stats.q_max)
         return stop_threshold(stats.q_center, omega)
 
-    def _store_finished(self, done: Tensor, step: Tensor, stopped: Tensor) -> None:
-        finished = done.nonzero().squeeze(-1)
-        traces = self.episode_traces[:, finished]
-        self.reflection_set.push(traces[0], traces[1], step[finished] + 1)
-        self.episode_traces[:, finished] = math.nan
-        early = (stopped & (step < self.early_step))[finished]
-        num_finished = early.numel()
-        self.episodes_seen += num_finished
-        slots = (self.window_index + torch.arange(num_finished, device=early.device)) % self.noise_window
+    def _cut(self, next_tensordict: TensorDictBase, stopped: np.ndarray, step: np.ndarray) -> None:
+        """Truncate (never terminate) the episodes LEAST stops."""
+        stopped_out = torch.from_numpy(stopped).view(*next_tensordict.batch_size, 1).to(next_tensordict.device)
+        for key in (self.truncated_key, self.done_key):
+            next_tensordict.set(key, next_tensordict[key] | stopped_out)
+        self.counters.num_cuts += int(stopped.sum())
+        self.counters.frames_saved += int((self.max_episode_steps - 1 - step[stopped]).sum())
+
+    def _store_finished(self, finished: np.ndarray, step: np.ndarray, stopped: np.ndarray) -> None:
+        """Push the episodes that ended this step and record whether each was cut early."""
+        envs = np.flatnonzero(finished)
+        traces = self._traces
+        self.reflection_set.push(traces[0, envs], traces[1, envs], step[envs] + 1)
+        traces[:, envs] = math.nan
+        early = stopped[envs] & (step[envs] < self.early_step)
+        num_finished = early.size
+        self.counters.episodes_seen += num_finished
+        slots = (self.counters.window_index + np.arange(num_finished)) % self.noise_window
         if num_finished > self.noise_window:
             slots, early = slots[-self.noise_window :], early[-self.noise_window :]
-        self.early_cut_window[slots] = early
-        self.window_index = (self.window_index + num_finished) % self.noise_window
-        self.window_filled = min(self.window_filled + num_finished, self.noise_window)
+        self.early_cut_window.numpy()[slots] = early
+        self.counters.window_index = (self.counters.window_index + num_finished) % self.noise_window
+        self.counters.window_filled = min(self.counters.window_filled + num_finished, self.noise_window)
         self._stop_rate_cache = None
 
     def _update_active_size(self) -> None:
         if not self.active:
             return
-        entropy = float(self.reflection_set.entropy(self.entropy_bins))
-        self.last_entropy = entropy
-        if self.entropy_baseline is None:
-            self.entropy_baseline = entropy
+        entropy = self.reflection_set.entropy(self.entropy_bins)
+        self.counters.last_entropy = entropy
+        if self.counters.entropy_baseline is None:
+            self.counters.entropy_baseline = entropy
             return
-        if entropy > (1 + self.entropy_gamma) * self.entropy_baseline:
+        if entropy > (1 + self.entropy_gamma) * self.counters.entropy_baseline:
             self.reflection_set.resize(self.reflection_set.resize_step)
-        elif entropy < self.entropy_baseline / (1 + self.entropy_gamma):
+        elif entropy < self.counters.entropy_baseline / (1 + self.entropy_gamma):
             self.reflection_set.resize(-self.reflection_set.resize_step)
 
     def _count_nonfinite(self, count: int) -> None:
-        self.num_nonfinite += count
+        self.counters.num_nonfinite += count
         if not self._warned_nonfinite:
             self._warned_nonfinite = True
             warnings.warn(
@@ -421,30 +465,45 @@ class LEAST(Transform):
                 stacklevel=2,
             )
 
-    def _stop_rate_tensor(self) -> Tensor:
-        cache = getattr(self, "_stop_rate_cache", None)
-        if cache is None:
-            cache = torch.tensor(self.stop_rate, dtype=torch.float32)
-            self._stop_rate_cache = cache
-        return cache
-
     def _write_outputs(
-        self, tensordict: TensorDictBase, *, q: Tensor, td_error: Tensor, threshold: Tensor, stopped: Tensor
+        self,
+        tensordict: TensorDictBase,
+        q: np.ndarray,
+        td_error: np.ndarray,
+        threshold: np.ndarray,
+        stopped: np.ndarray,
     ) -> None:
+        shape = (*tensordict.batch_size, 1)
         device = tensordict.device
-        shape = q.shape
-        stop_rate = self._stop_rate_tensor().to(device).expand(shape)
-        tensordict.set(LEAST_KEYS.q, q.to(device))
-        tensordict.set(LEAST_KEYS.td_error, td_error.to(device))
-        tensordict.set(LEAST_KEYS.threshold, threshold.to(device))
-        tensordict.set(LEAST_KEYS.stopped, stopped.to(device))
-        tensordict.set(LEAST_KEYS.stop_rate, stop_rate)
+        outputs = {
+            LEAST_KEYS.q[1]: q,
+            LEAST_KEYS.td_error[1]: td_error,
+            LEAST_KEYS.threshold[1]: threshold,
+            LEAST_KEYS.stopped[1]: stopped,
+            # a fresh array per step: downstream code may write into the tensors it is given
+            LEAST_KEYS.stop_rate[1]: np.full(shape, self._stop_rate_value(), dtype=np.float32),
+        }
+        outputs = {key: torch.from_numpy(np.array(value, copy=False).reshape(shape)) for key, value in outputs.items()}
+        if device is not None and device.type != "cpu":
+            outputs = {key: value.to(device) for key, value in outputs.items()}
+        least = tensordict.get(LEAST_KEYS.q[0], None)
+        if least is None:
+            tensordict.set(LEAST_KEYS.q[0], TensorDict(outputs, batch_size=tensordict.batch_size, device=device))
+        else:  # keep what other modules wrote under "least"
+            least.update(outputs)
 
     def __repr__(self) -> str:
         rs = self.reflection_set
         return (
             f"{type(self).__name__}(max_episode_steps={self.max_episode_steps}, "
             f"start_frames={self.start_frames}, active={self.active}, stored={rs.num_stored}, "
-            f"active_size={rs.active_size}/{rs.max_episodes}, cuts={self.num_cuts}, "
+            f"active_size={rs.active_size}/{rs.max_episodes}, cuts={self.counters.num_cuts}, "
             f"stop_rate={self.stop_rate:.3f})"
         )
+
+
+def _numpy(tensor: Tensor) -> np.ndarray:
+    """A NumPy view of a tensor (a copy only when it is not on the CPU)."""
+    if tensor.device.type == "cpu" and not tensor.requires_grad:
+        return tensor.numpy()
+    return tensor.detach().cpu().numpy()

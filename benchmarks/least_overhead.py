@@ -1,0 +1,193 @@
+"""Per-step cost of LEAST: the decision and bookkeeping alone, and with the value hook.
+
+Measures, on this machine:
+1. ``LEAST._step`` with ``value_hook=None`` (Q̂ and G already in the step output), the
+   reflection sets full (``max_episodes`` episodes of ``L`` steps) and LEAST active, at
+   env batch 1 and 8 — everything LEAST adds to a step except the networks' forward;
+2. the same transform with a :class:`LEASTValueHook` on TD3-sized networks (256-256);
+3. one TD3 training step for scale: a HalfCheetah-v5 env step, the policy forward, and
+   one gradient update (critic + actor + target update) at batch 256.
+
+Run: ``python benchmarks/least_overhead.py [--repeats N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import platform
+import statistics
+import time
+
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.data import Bounded
+from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
+from torchrl.modules import MLP, ValueOperator
+from torchrl.objectives import SoftUpdate, TD3Loss
+
+from torchrl_least import LEAST, LEAST_KEYS, LEASTValueHook
+
+OBS_DIM, ACT_DIM = 17, 6  # HalfCheetah-v5
+
+
+def filled_transform(value_hook, num_envs, max_episodes, max_steps, seed=0):
+    """A LEAST transform whose reflection sets hold ``max_episodes`` full episodes, active."""
+    generator = torch.Generator().manual_seed(seed)
+    least = LEAST(value_hook, max_episode_steps=max_steps, init_episodes=max_episodes // 2,
+                  max_episodes=max_episodes, entropy_every=10**9)
+    q = torch.randn(max_episodes, max_steps, generator=generator)
+    least.reflection_set.push(q, q.abs() + 0.1, torch.full((max_episodes,), max_steps))
+    least._reset(None, TensorDict({"step_count": torch.zeros(num_envs, 1, dtype=torch.long)}, [num_envs]))
+    assert least.active
+    return least
+
+
+def step_inputs(num_envs, step, with_values):
+    root = TensorDict(
+        observation=torch.randn(num_envs, OBS_DIM), action=torch.rand(num_envs, ACT_DIM) * 2 - 1,
+        step_count=torch.full((num_envs, 1), step, dtype=torch.long), batch_size=[num_envs],
+    )
+    nxt = TensorDict(
+        observation=torch.randn(num_envs, OBS_DIM), reward=torch.randn(num_envs, 1),
+        step_count=torch.full((num_envs, 1), step + 1, dtype=torch.long),
+        terminated=torch.zeros(num_envs, 1, dtype=torch.bool), truncated=torch.zeros(num_envs, 1, dtype=torch.bool),
+        done=torch.zeros(num_envs, 1, dtype=torch.bool), batch_size=[num_envs],
+    )
+    if with_values:
+        # high Q̂ so nothing is cut and the step count keeps running
+        nxt[LEAST_KEYS.q] = torch.full((num_envs, 1), 10.0)
+        nxt[LEAST_KEYS.td_error] = torch.ones(num_envs, 1)
+    return root, nxt
+
+
+def time_least_steps(least, num_envs, max_steps, repeats, with_values):
+    """Median µs per env step over ``repeats`` runs of ``max_steps - 1`` steps."""
+    inputs = [step_inputs(num_envs, i, with_values) for i in range(max_steps - 1)]
+    per_step = []
+    for _ in range(repeats):
+        least.episode_traces.fill_(math.nan)
+        start = time.perf_counter()
+        for root, nxt in inputs:
+            least._step(root, nxt.clone(False))
+        per_step.append((time.perf_counter() - start) / len(inputs) * 1e6)
+    return statistics.median(per_step)
+
+
+def time_clone_only(num_envs, max_steps, repeats):
+    """The shallow clone the timing loop adds per step, to subtract it."""
+    inputs = [step_inputs(num_envs, i, True) for i in range(max_steps - 1)]
+    per_step = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _, nxt in inputs:
+            nxt.clone(False)
+        per_step.append((time.perf_counter() - start) / len(inputs) * 1e6)
+    return statistics.median(per_step)
+
+
+def make_td3(hidden=(256, 256)):
+    actor = TensorDictModule(
+        torch.nn.Sequential(MLP(in_features=OBS_DIM, out_features=ACT_DIM, num_cells=list(hidden)), torch.nn.Tanh()),
+        in_keys=["observation"], out_keys=["action"],
+    )
+    critic = ValueOperator(MLP(in_features=OBS_DIM + ACT_DIM, out_features=1, num_cells=list(hidden)),
+                           in_keys=["observation", "action"])
+    loss = TD3Loss(actor, critic, action_spec=Bounded(-1.0, 1.0, shape=(ACT_DIM,)))
+    loss.make_value_estimator(gamma=0.99)
+    return actor, loss
+
+
+def time_td3_training_step(repeats, batch_size=256):
+    """(env step µs, policy forward µs, update µs) of one TD3 training step."""
+    actor, loss = make_td3()
+    updater = SoftUpdate(loss, tau=0.005)
+    optim_actor = torch.optim.Adam(loss.actor_network_params.values(True, True), lr=3e-4)
+    optim_critic = torch.optim.Adam(loss.qvalue_network_params.values(True, True), lr=3e-4)
+    batch = TensorDict(
+        observation=torch.randn(batch_size, OBS_DIM), action=torch.rand(batch_size, ACT_DIM) * 2 - 1,
+        next=TensorDict(observation=torch.randn(batch_size, OBS_DIM), reward=torch.randn(batch_size, 1),
+                        done=torch.zeros(batch_size, 1, dtype=torch.bool),
+                        terminated=torch.zeros(batch_size, 1, dtype=torch.bool), batch_size=[batch_size]),
+        batch_size=[batch_size],
+    )
+
+    def update():
+        loss_td = loss(batch)
+        optim_critic.zero_grad()
+        loss_td["loss_qvalue"].backward()
+        optim_critic.step()
+        optim_actor.zero_grad()
+        loss(batch)["loss_actor"].backward()
+        optim_actor.step()
+        updater.step()
+
+    env = TransformedEnv(GymEnv("HalfCheetah-v5"), DoubleToFloat())
+    env.set_seed(0)
+    td = env.reset()
+
+    def env_step():
+        nonlocal td
+        td["action"] = env.action_spec.rand()
+        td = env.step_and_maybe_reset(td)[1]
+
+    def policy():
+        with torch.no_grad():
+            actor(td.select("observation"))
+
+    timings = []
+    for fn, n in ((env_step, 500), (policy, 500), (update, 50)):
+        for _ in range(5):
+            fn()
+        runs = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            for _ in range(n):
+                fn()
+            runs.append((time.perf_counter() - start) / n * 1e6)
+        timings.append(statistics.median(runs))
+    env.close()
+    return timings
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--max-episodes", type=int, default=350)
+    parser.add_argument("--max-steps", type=int, default=1000)
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's own)")
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    print(f"# LEAST per-step overhead — torch {torch.__version__}, {platform.processor() or platform.machine()}, "
+          f"{torch.get_num_threads()} threads, max_episodes={args.max_episodes}, L={args.max_steps}")
+    rows = []
+    for num_envs in (1, 8):
+        least = filled_transform(None, num_envs, args.max_episodes, args.max_steps)
+        total = time_least_steps(least, num_envs, args.max_steps, args.repeats, with_values=True)
+        clone = time_clone_only(num_envs, args.max_steps, args.repeats)
+        rows.append((f"decision + bookkeeping (no hook), batch {num_envs}", total - clone, (total - clone) / num_envs))
+    actor, loss = make_td3()
+    hook = LEASTValueHook.from_loss(loss)
+    for num_envs in (1, 8):
+        least = filled_transform(hook, num_envs, args.max_episodes, args.max_steps)
+        total = time_least_steps(least, num_envs, args.max_steps, args.repeats, with_values=False)
+        clone = time_clone_only(num_envs, args.max_steps, args.repeats)
+        rows.append((f"whole transform + LEASTValueHook (TD3 256-256), batch {num_envs}", total - clone,
+                     (total - clone) / num_envs))
+    env_us, policy_us, update_us = time_td3_training_step(args.repeats)
+    print(f"{'what':<62} {'µs per call':>12} {'µs per env step':>16}")
+    for name, per_call, per_env in rows:
+        print(f"{name:<62} {per_call:>12.1f} {per_env:>16.1f}")
+    train_step = env_us + policy_us + update_us
+    print(f"{'TD3 training step: env step':<62} {env_us:>12.1f}")
+    print(f"{'TD3 training step: policy forward (batch 1)':<62} {policy_us:>12.1f}")
+    print(f"{'TD3 training step: one update at batch 256':<62} {update_us:>12.1f}")
+    hook_batch1 = rows[2][1]
+    print(f"LEAST with hook at batch 1 = {hook_batch1:.0f} µs = {100 * hook_batch1 / train_step:.1f}% of one TD3 "
+          f"training step ({train_step:.0f} µs: env step + policy + one update)")
+
+
+if __name__ == "__main__":
+    main()

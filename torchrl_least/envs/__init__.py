@@ -1,0 +1,41 @@
+"""Environments for the paper's experiments: the dead-end PointMazes of the motivating example."""
+
+from torchrl_least.envs.pointmaze import (
+    DEAD_END_MAZES,
+    DEFAULT_FRAME_SKIP,
+    DEFAULT_MAX_EPISODE_STEPS,
+    GOAL_KEY,
+    GYM_ENV_ID,
+    MAZE_SIZES,
+    OBSERVATION_KEY,
+    POSITION_KEY,
+    REWARD_TYPES,
+    SUCCESS_KEY,
+    cell_center,
+    find_cell,
+    make_dead_end_pointmaze,
+    maze_distance,
+    normalized_score,
+    path_steps,
+    position_to_cell,
+)
+
+__all__ = [
+    "DEAD_END_MAZES",
+    "DEFAULT_FRAME_SKIP",
+    "DEFAULT_MAX_EPISODE_STEPS",
+    "GOAL_KEY",
+    "GYM_ENV_ID",
+    "MAZE_SIZES",
+    "OBSERVATION_KEY",
+    "POSITION_KEY",
+    "REWARD_TYPES",
+    "SUCCESS_KEY",
+    "cell_center",
+    "find_cell",
+    "make_dead_end_pointmaze",
+    "maze_distance",
+    "normalized_score",
+    "path_steps",
+    "position_to_cell",
+]
