@@ -143,3 +143,45 @@ def test_hook_state_dict_holds_no_copy_of_the_networks():
     assert len(hook.state_dict()) == 0
     assert hook.in_keys[:2] == ["observation", "action"]
     assert ("next", "reward") in hook.in_keys and ("next", "terminated") in hook.in_keys
+
+
+def test_fused_mlp_path_equals_vmap_path_and_falls_back_for_other_critics():
+    from tensordict.nn import TensorDictModule
+    from torchrl.modules import MLP
+    from torchrl.objectives import TD3Loss
+
+    loss = make_td3_loss(OBS, ACT, SPEC)
+    hook = LEASTValueHook.from_loss(loss)
+    assert hook._fused_critic is not None and hook._fused_actor is not None
+    td = transition()
+    fused = hook(td.clone())
+    hook._fused_critic = hook._fused_actor = None  # the generic vmap / to_module path
+    generic = hook(td.clone())
+    torch.testing.assert_close(fused[LEAST_KEYS.q], generic[LEAST_KEYS.q])
+    torch.testing.assert_close(fused[LEAST_KEYS.td_error], generic[LEAST_KEYS.td_error])
+
+    # a critic with LayerNorm (DroQ-style) is not a plain MLP: the hook uses vmap
+    critic = TensorDictModule(
+        torch.nn.Sequential(torch.nn.Linear(OBS + ACT, 16), torch.nn.LayerNorm(16), torch.nn.ReLU(), torch.nn.Linear(16, 1)),
+        in_keys=["observation", "action"], out_keys=["state_action_value"],
+    )
+    critic.module.forward = _concat_forward(critic.module)
+    actor = TensorDictModule(torch.nn.Sequential(MLP(in_features=OBS, out_features=ACT, num_cells=[8]), torch.nn.Tanh()),
+                             in_keys=["observation"], out_keys=["action"])
+    layer_norm_loss = TD3Loss(actor, critic, action_spec=SPEC)
+    layer_norm_loss.make_value_estimator(gamma=0.99)
+    ln_hook = LEASTValueHook.from_loss(layer_norm_loss)
+    assert ln_hook._fused_critic is None
+    out = ln_hook(td.clone())
+    expected = critic_values(layer_norm_loss, layer_norm_loss.qvalue_network_params, td["observation"], td["action"])
+    torch.testing.assert_close(out[LEAST_KEYS.q].squeeze(-1), expected.min(0).values)
+
+
+def _concat_forward(sequential):
+    """Let an nn.Sequential take (observation, action) like torchrl's MLP does."""
+    forward = sequential.forward
+
+    def concat(*inputs):
+        return forward(torch.cat(inputs, dim=-1))
+
+    return concat
