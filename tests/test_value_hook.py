@@ -185,3 +185,18 @@ def _concat_forward(sequential):
         return forward(torch.cat(inputs, dim=-1))
 
     return concat
+
+
+def test_float64_action_from_inverse_transforms_is_cast_to_the_critic_dtype():
+    loss = make_td3_loss(OBS, ACT, SPEC)
+    hook = LEASTValueHook.from_loss(loss)
+    td = transition()
+    expected = hook(td.clone())
+    td64 = td.clone()
+    td64["action"] = td64["action"].double()
+    for fused in (True, False):
+        if not fused:
+            hook._fused_critic = hook._fused_actor = None
+        out = hook(td64.clone())
+        torch.testing.assert_close(out[LEAST_KEYS.q], expected[LEAST_KEYS.q])
+        assert out["action"].dtype == torch.float64  # the caller's tensordict keeps its action

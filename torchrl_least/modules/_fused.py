@@ -65,7 +65,9 @@ def fused_mlp_forward(module: nn.Module) -> Callable[[TensorDictBase, TensorDict
     in_keys = list(module.in_keys)
 
     def forward(inputs: TensorDictBase, params: TensorDictBase) -> Tensor:
-        x = torch.cat([inputs[key] for key in in_keys], dim=-1) if len(in_keys) > 1 else inputs[in_keys[0]]
+        # The env's inverse transforms may hand back a float64 action: compute in the weights' dtype.
+        dtype = params[(*layers[0][0], "weight")].dtype
+        x = torch.cat([inputs[key].to(dtype) for key in in_keys], dim=-1) if len(in_keys) > 1 else inputs[in_keys[0]].to(dtype)
         batch_shape = x.shape[:-1]
         x = x.reshape(1, -1, x.shape[-1])
         stacked = params.batch_dims == 1

@@ -118,6 +118,7 @@ class LEASTValueHook(TensorDictModuleBase):
         self.terminated_key = terminated_key
         self.exploration_type = exploration_type
         self._vmap_critic = _vmap_func(critic, (0, 0), randomness="different") if critic_params.batch_dims else None
+        self._param_dtype = next(iter(critic_params.values(True, True))).dtype
         self._fused_critic = fused_mlp_forward(critic)
         # π with parameters other than its own (TD3's target actor) is fused too when it is a
         # plain MLP; a probabilistic actor runs as a module in its deterministic mode.
@@ -159,6 +160,11 @@ class LEASTValueHook(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         device = self._critic_params.device
         transition = tensordict if device is None or tensordict.device == device else tensordict.to(device)
+        action = transition[self.action_key]
+        if action.dtype != self._param_dtype:
+            # an env's inverse transforms (DoubleToFloat on DMC) can turn the policy's action back
+            # into float64; the critic computes in its own dtype
+            transition = transition.copy().set(self.action_key, action.to(self._param_dtype))
         q = self._reduce(self._critic_values(transition, self._critic_params))
         next_td = transition["next"].select(*self._actor.in_keys)
         if self._fused_actor is not None:
