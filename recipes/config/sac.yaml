@@ -1,0 +1,78 @@
+# SAC + LEAST. `python recipes/sac_least.py` trains on HalfCheetah-v5 for 1M frames with the paper's
+# LEAST defaults; `least.enabled=false` runs vanilla SAC from the same script and seed.
+# Backbone values are TorchRL's SOTA SAC recipe; `preset=paper` switches to the paper's (Table tab.4:
+# warm-up 5000 frames), `preset=droq` to DroQ (dropout + layer-norm critics, UTD 20).
+# A preset never overrides a key given on the command line. A `null` is filled from the task's
+# preset (torchrl_least/training/presets.py).
+defaults:
+  - least: default               # the shared LEAST settings, config/least/default.yaml
+  - _self_
+
+seed: 0                          # seeds torch, numpy, random and the envs
+device: cpu                      # networks, losses and sampled batches (cpu, cuda, cuda:1, ...); envs step on the CPU
+preset: sota                     # backbone settings: sota (TorchRL SOTA recipe), paper (Table tab.4) or droq
+resume: null                     # a run's log_dir (or a checkpoint file): continue from its latest checkpoint
+
+env:
+  name: HalfCheetah-v5           # Hopper-v5, Walker2d-v5, HalfCheetah-v5, Ant-v5, Humanoid-v5, pointmaze-{small,medium,large}
+  max_episode_steps: null        # L, the time limit; null: the task's (1000 MuJoCo, 50 small/medium maze, 100 large)
+  maze_reward_type: l2           # pointmaze-* only: l2 (-distance, the paper's L2 reward), dense (exp(-distance)) or sparse
+  maze_continuing_task: false    # pointmaze-* only: true runs to the time limit instead of terminating at the goal
+
+collector:
+  total_frames: 1_000_000        # env frames to collect, summed over the envs
+  init_random_frames: 25_000     # warm-up frames with uniform random actions before any update
+  frames_per_batch: 1000         # frames per collector batch; each batch is followed by frames_per_batch × utd_ratio updates
+  num_envs: 1                    # training envs stepped together (batched, LEAST decides per env)
+  env_backend: serial            # num_envs > 1: serial (SerialEnv, one process) or parallel (ParallelEnv, a process per env)
+
+replay_buffer:
+  size: null                     # capacity in transitions, preallocated at the first write; null: the task's (1e6; 1e5 mazes)
+  device: null                   # where the storage lives; null: `device`
+
+optim:
+  utd_ratio: 1.0                 # updates per collected frame (DroQ: 20)
+  gamma: null                    # discount; null: the task's (0.99; 0.95 mazes, as in the paper)
+  loss_function: l2              # critic loss: l2, l1 or smooth_l1
+  lr: 3.0e-4                     # learning rate of actor and critics
+  alpha_lr: 3.0e-4               # learning rate of the entropy temperature
+  weight_decay: 0.0              # Adam weight decay
+  adam_eps: 1.0e-8               # Adam eps
+  batch_size: 256                # transitions per update
+  target_update_polyak: 0.995    # target ← polyak · target + (1 − polyak) · online, after every update
+  alpha_init: 1.0                # initial entropy temperature α (tuned towards the target entropy −|A|)
+
+network:
+  hidden_sizes: [256, 256]       # hidden widths of actor and critics
+  activation: relu               # relu, tanh, leaky_relu or elu
+  default_policy_scale: 1.0      # the actor's std at a zero pre-activation (biased softplus)
+  scale_lb: 0.1                  # lower bound of the actor's std
+  critic_dropout: 0.0            # DroQ: dropout after each hidden layer of the critics (0.01)
+  critic_layer_norm: false       # DroQ: layer norm after each hidden layer of the critics
+
+noise:                           # extra Gaussian action noise, only ever raised by LEAST (Eq. noise)
+  sigma_min: 0.0                 # σ*: SAC explores with its own stochastic policy, so no extra noise at β = 0
+  sigma_max: 0.2                 # σ̄, the schedule's upper bound (paper: 0.15–0.25 for SAC)
+  temperature: 10.0              # slope of σ in β
+  offset: 5.0                    # β = offset / temperature gives σ̄ / 2
+
+logger:
+  backend: csv                   # csv, wandb, tensorboard or none
+  mode: online                   # wandb: online, offline (no network needed) or disabled
+  project_name: torchrl_least    # wandb project
+  group_name: null               # wandb group
+  exp_name: null                 # null: <algo>_<env>_<least|vanilla>_seed<seed>
+  log_dir: null                  # run folder (logs, checkpoints); null: Hydra's run directory
+  log_every: 10                  # batches between two training-metric logs
+  eval_every: 25_000             # frames between two evaluations; 0: none
+  eval_episodes: 5               # deterministic full episodes per evaluation
+
+checkpoint:
+  every: 100_000                 # frames between two checkpoints (one is always written at the end); 0: only the end
+  keep: 2                        # most recent checkpoints kept
+  save_buffer: false             # also save the replay buffer (its whole storage); false: a resumed run refills it
+
+compile:
+  compile: false                 # torch.compile the update step
+  compile_mode: null             # torch.compile mode; null: reduce-overhead (default with cudagraphs)
+  cudagraphs: false              # CUDA-graph the update step (device=cuda only)

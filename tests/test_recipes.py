@@ -1,0 +1,383 @@
+"""The recipes end to end (subprocess smoke runs) and the config / preset / checkpoint machinery.
+
+Smoke runs use tiny budgets with LEAST forced active early (a few short episodes in the
+reflection set, an early start) and small networks, so that cuts, evaluations, checkpoints and
+resumes all happen within seconds of training.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import hydra
+import pytest
+import torch
+
+from torchrl_least.training import (
+    find_checkpoint,
+    load_checkpoint,
+    make_env,
+    resolve_config,
+    save_checkpoint,
+    truncate_csv_scalars,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPES = ROOT / "recipes"
+CONFIG_DIR = RECIPES / "config"
+TIMEOUT = 300  # seconds per recipe process: generous, the machine may be shared
+
+# Tiny budgets; LEAST active from frame 300 (after 2 stored episodes of <= 50 steps).
+SMOKE = [
+    "collector.total_frames=1000",
+    "collector.init_random_frames=300",
+    "collector.frames_per_batch=100",
+    "env.max_episode_steps=50",
+    "least.start_frames=300",
+    "least.init_episodes=2",
+    "network.hidden_sizes=[32,32]",
+    "optim.batch_size=32",
+    "optim.utd_ratio=0.2",
+    "logger.log_every=1",
+    "logger.eval_every=500",
+    "logger.eval_episodes=1",
+    "checkpoint.every=500",
+]
+
+TRAIN_METRICS = [
+    "train/episode_return",
+    "train/episode_length",
+    "train/sigma",
+    "train/loss_qvalue",
+    "train/loss_actor",
+    "time/fps",
+    "eval/episode_return",
+    "eval/episode_length",
+]
+LEAST_METRICS = [
+    "least/cuts",
+    "least/num_cuts",
+    "least/stop_rate",
+    "least/threshold",
+    "least/frames_saved",
+    "least/active_size",
+]
+
+
+# -- helpers ------------------------------------------------------------------------------------
+def recipe_command(algorithm: str, *overrides: str) -> list[str]:
+    return [sys.executable, str(RECIPES / f"{algorithm}_least.py"), *overrides]
+
+
+def recipe_env() -> dict[str, str]:
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), WANDB_MODE="offline", WANDB_SILENT="true")
+    # One intra-op thread: the smoke runs' networks are tiny, and on a busy 2-core machine a
+    # two-thread torch pool waiting on a descheduled thread can make a run many times slower.
+    env.setdefault("OMP_NUM_THREADS", "1")
+    return env
+
+
+def run_recipe(algorithm: str, *overrides: str, cwd: Path, expect_ok: bool = True) -> subprocess.CompletedProcess:
+    proc = subprocess.run(
+        recipe_command(algorithm, *overrides), cwd=cwd, env=recipe_env(), capture_output=True, text=True,
+        timeout=TIMEOUT,
+    )
+    if expect_ok and proc.returncode != 0:
+        raise AssertionError(f"{algorithm} failed ({proc.returncode}):\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}")
+    return proc
+
+
+def scalars(log_dir: Path, name: str) -> list[tuple[int, float]]:
+    """The rows of ``<log_dir>/<exp_name>/scalars/<name>.csv`` (the CSV logger's layout)."""
+    files = list(log_dir.glob(f"*/scalars/{name}.csv"))
+    assert len(files) == 1, f"expected one {name}.csv under {log_dir}, found {files}"
+    with open(files[0]) as file:
+        return [(int(step), float(value)) for step, value in csv.reader(file)]
+
+
+def checkpoints(log_dir: Path) -> list[Path]:
+    return sorted((log_dir / "checkpoints").glob("ckpt_*.pt"))
+
+
+def least_state(path: Path) -> dict:
+    return load_checkpoint(path)["state_dicts"]["least"]["_extra_state"]
+
+
+def resumed_least_state(output: str) -> tuple[int, dict]:
+    """The frames and LEAST counters a resumed run reports having restored."""
+    match = re.search(r"resumed \S+ at (\d+) frames; LEAST state (\{.*?\})", output)
+    assert match, f"no resume line in the output:\n{output[-3000:]}"
+    return int(match.group(1)), json.loads(match.group(2))
+
+
+def compose(algorithm: str, *overrides: str):
+    with hydra.initialize_config_dir(config_dir=str(CONFIG_DIR), version_base=None):
+        return hydra.compose(config_name=algorithm, overrides=list(overrides))
+
+
+def resolve(algorithm: str, *overrides: str):
+    return resolve_config(compose(algorithm, *overrides), algorithm, overrides=list(overrides))
+
+
+# -- smoke runs ---------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_td3_smoke_logs_cuts_eval_checkpoints_and_resumes(tmp_path):
+    log_dir = tmp_path / "run"
+    run_recipe("td3", *SMOKE, "checkpoint.save_buffer=true", "logger.backend=csv", f"logger.log_dir={log_dir}",
+               cwd=tmp_path)
+
+    for name in TRAIN_METRICS + LEAST_METRICS:
+        assert scalars(log_dir, name), name
+    assert scalars(log_dir, "least/num_cuts")[-1][1] > 0, "LEAST never cut"
+    assert max(value for _, value in scalars(log_dir, "least/cuts")) > 0
+    assert [step for step, _ in scalars(log_dir, "eval/episode_return")] == [500, 1000]
+    assert [step for step, _ in scalars(log_dir, "train/sigma")][-1] == 1000
+    saved = checkpoints(log_dir)
+    assert [path.name for path in saved] == ["ckpt_0000000500.pt", "ckpt_0000001000.pt"]
+    final = load_checkpoint(saved[-1])
+    assert final["counters"]["frames"] == 1000
+    assert set(final["state_dicts"]) == {"loss_module", "optimizer_actor", "optimizer_critic", "noise", "least"}
+    assert final["state_dicts"]["optimizer_critic"]["state"] and final["state_dicts"]["optimizer_actor"]["state"]
+    assert least_state(saved[-1])["frames_seen"] == 1000
+    assert final["replay_buffer"]["_storage"]["_len"] == 1000
+
+    # Resume from the run folder and extend it: LEAST continues from its saved state.
+    before = least_state(saved[-1])
+    proc = run_recipe("td3", f"resume={log_dir}", "collector.total_frames=1500", cwd=tmp_path)
+    frames, restored = resumed_least_state(proc.stdout + proc.stderr)
+    assert frames == 1000
+    assert restored["least/num_cuts"] == before["num_cuts"]
+    assert restored["least/episodes"] == before["episodes_seen"]
+    after = load_checkpoint(checkpoints(log_dir)[-1])
+    assert after["counters"]["frames"] == 1500
+    state = after["state_dicts"]["least"]["_extra_state"]
+    assert state["frames_seen"] == 1500  # 1000 restored + 500 collected after the resume
+    assert state["num_cuts"] >= before["num_cuts"] and state["episodes_seen"] > before["episodes_seen"]
+    assert after["replay_buffer"]["_storage"]["_len"] == 1500  # the saved buffer was restored, then extended
+    steps = [step for step, _ in scalars(log_dir, "least/num_cuts")]
+    assert steps == sorted(set(steps)) and steps[-1] == 1500
+
+
+@pytest.mark.slow
+def test_td3_vanilla_baseline_has_no_least(tmp_path):
+    log_dir = tmp_path / "run"
+    run_recipe(
+        "td3", *SMOKE, "least.enabled=false", "collector.total_frames=500", "logger.backend=csv",
+        f"logger.log_dir={log_dir}", cwd=tmp_path,
+    )
+    assert not list(log_dir.glob("*/scalars/least"))
+    sigmas = [value for _, value in scalars(log_dir, "train/sigma")]
+    assert sigmas and all(value == pytest.approx(0.1) for value in sigmas)  # TD3's own noise, never raised
+    assert "least" not in load_checkpoint(checkpoints(log_dir)[-1])["state_dicts"]
+    assert list(log_dir.glob("*_vanilla_seed0"))
+
+
+@pytest.mark.slow
+def test_sac_droq_wandb_offline(tmp_path):
+    log_dir = tmp_path / "run"
+    run_recipe(
+        "sac", *SMOKE, "preset=droq", "logger.backend=wandb", "logger.mode=offline", f"logger.log_dir={log_dir}",
+        cwd=tmp_path,
+    )
+    runs = list((log_dir / "wandb").glob("offline-run-*"))
+    assert len(runs) == 1
+    assert list(runs[0].glob("*.wandb")) and (runs[0] / "files").is_dir()
+    final = load_checkpoint(checkpoints(log_dir)[-1])
+    config = final["config"]
+    assert config["network"]["critic_dropout"] == 0.01 and config["network"]["critic_layer_norm"] is True
+    assert config["optim"]["utd_ratio"] == 0.2  # given on the command line: the preset does not override it
+    assert final["state_dicts"]["least"]["_extra_state"]["num_cuts"] > 0
+    assert final["extra"]["logger"]["wandb_id"]
+    assert len(final["state_dicts"]["optimizer"]["param_groups"]) == 3 and final["state_dicts"]["optimizer"]["state"]
+
+
+@pytest.mark.slow
+def test_redq_smoke_batched_envs(tmp_path):
+    log_dir = tmp_path / "run"
+    run_recipe(
+        "redq", *SMOKE, "network.num_qvalue_nets=4", "collector.num_envs=2", "logger.backend=csv",
+        f"logger.log_dir={log_dir}", cwd=tmp_path,
+    )
+    for name in TRAIN_METRICS + LEAST_METRICS + ["train/alpha", "train/loss_alpha"]:
+        assert scalars(log_dir, name), name
+    assert scalars(log_dir, "least/num_cuts")[-1][1] > 0
+    assert least_state(checkpoints(log_dir)[-1])["frames_seen"] == 1000
+
+
+@pytest.mark.slow
+def test_sac_pointmaze_parallel_envs(tmp_path):
+    log_dir = tmp_path / "run"
+    overrides = [o for o in SMOKE if not o.startswith("env.max_episode_steps")]
+    run_recipe(
+        "sac", *overrides, "env.name=pointmaze-small", "collector.num_envs=2", "collector.env_backend=parallel",
+        "logger.backend=csv", f"logger.log_dir={log_dir}", cwd=tmp_path,
+    )
+    scores = scalars(log_dir, "eval/normalized_score")
+    assert scores and all(0.0 <= value <= 100.0 for _, value in scores)
+    assert scalars(log_dir, "eval/success")
+    assert scalars(log_dir, "least/num_cuts")[-1][1] > 0
+    config = load_checkpoint(checkpoints(log_dir)[-1])["config"]
+    assert config["optim"]["gamma"] == 0.95 and config["env"]["max_episode_steps"] == 50
+    assert config["least"]["early_step"] == 20  # 0.4 L for SAC
+
+
+@pytest.mark.slow
+def test_sigkill_then_resume_ends_at_total_frames(tmp_path):
+    log_dir = tmp_path / "run"
+    total = 2500
+    command = recipe_command(
+        "td3", *SMOKE, f"collector.total_frames={total}", "logger.eval_every=0", "logger.backend=csv",
+        f"logger.log_dir={log_dir}",
+    )
+    with open(tmp_path / "killed.log", "w") as out:
+        proc = subprocess.Popen(command, cwd=tmp_path, env=recipe_env(), stdout=out, stderr=subprocess.STDOUT)
+        try:
+            deadline = time.monotonic() + TIMEOUT
+            while not checkpoints(log_dir):
+                assert proc.poll() is None, (tmp_path / "killed.log").read_text()[-3000:]
+                assert time.monotonic() < deadline, "no checkpoint appeared"
+                time.sleep(0.1)
+            os.kill(proc.pid, signal.SIGKILL)
+        finally:
+            proc.wait(timeout=60)
+    assert proc.returncode == -signal.SIGKILL
+    latest = checkpoints(log_dir)[-1]  # what the resumed run starts from
+    saved = load_checkpoint(latest)
+    assert saved["counters"]["frames"] < total
+
+    result = run_recipe("td3", f"resume={log_dir}", cwd=tmp_path)
+    frames, restored = resumed_least_state(result.stdout + result.stderr)
+    assert frames == saved["counters"]["frames"]
+    saved_least = saved["state_dicts"]["least"]["_extra_state"]
+    assert restored["least/num_cuts"] == saved_least["num_cuts"]
+    assert restored["least/episodes"] == saved_least["episodes_seen"]
+    assert restored["least/frames_saved"] == saved_least["frames_saved"]
+    final = load_checkpoint(checkpoints(log_dir)[-1])
+    assert final["counters"]["frames"] == total
+    assert final["state_dicts"]["least"]["_extra_state"]["frames_seen"] == total
+    steps = [step for step, _ in scalars(log_dir, "least/num_cuts")]
+    assert steps == sorted(set(steps)), "rows the killed run logged after its checkpoint must not repeat"
+
+
+@pytest.mark.slow
+def test_bad_config_fails_before_training(tmp_path):
+    proc = run_recipe("sac", "env.name=NoSuchEnv-v0", cwd=tmp_path, expect_ok=False)
+    assert proc.returncode != 0
+    assert "env.name" in proc.stderr and "HalfCheetah-v5" in proc.stderr
+    assert not list(tmp_path.glob("**/checkpoints"))
+
+
+# -- config, presets ----------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("algorithm", "overrides", "key"),
+    [
+        ("td3", ["env.name=Pong-v5"], "env.name"),
+        ("sac", ["least.start_frames=2000000"], "least.start_frames"),
+        ("sac", ["collector.total_frames=1000", "collector.init_random_frames=100", "least.start_frames=5000"],
+         "least.start_frames"),
+        ("td3", ["env.max_episode_steps=0"], "time limit"),
+        ("redq", ["least.init_episodes=10", "least.max_episodes=5"], "least.init_episodes"),
+        ("td3", ["collector.frames_per_batch=1001", "collector.num_envs=2"], "collector.num_envs"),
+        ("td3", ["collector.frames_per_batch=300"], "collector.frames_per_batch"),
+        ("sac", ["collector.init_random_frames=2000000"], "collector.init_random_frames"),
+        ("td3", ["noise.sigma_min=0.5"], "noise.sigma_min"),
+        ("td3", ["preset=droq"], "preset"),
+        ("sac", ["preset=fast"], "preset"),
+        ("sac", ["least.omega_scale=-1"], "least.omega_scale"),
+        ("sac", ["least.q_reduction=max"], "least.q_reduction"),
+        ("td3", ["logger.backend=paper"], "logger.backend"),
+        ("td3", ["optim.utd_ratio=0"], "optim.utd_ratio"),
+        ("redq", ["optim.sub_sample_len=20"], "optim.sub_sample_len"),
+        ("sac", ["resume=/no/such/run"], "resume"),
+    ],
+)
+def test_config_errors_name_the_key(algorithm, overrides, key):
+    with pytest.raises(ValueError, match=re.escape(key)):
+        resolve(algorithm, *overrides)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the error raised where CUDA is missing")
+def test_cuda_device_without_gpu_is_a_config_error():
+    with pytest.raises(ValueError, match="device"):
+        resolve("sac", "device=cuda")
+
+
+def test_defaults_are_the_papers():
+    cfg = resolve("sac")  # python recipes/sac_least.py with no arguments
+    assert cfg.env.name == "HalfCheetah-v5" and cfg.collector.total_frames == 1_000_000
+    assert cfg.least.enabled and cfg.least.start_frames == 250_000 and cfg.least.omega_scale == 0.6
+    assert cfg.least.init_episodes == 150 and cfg.least.noise_window == 50 and cfg.least.early_step == 400
+    assert cfg.least.entropy_gamma == 0.05 and cfg.noise.sigma_max == 0.2 and cfg.noise.sigma_min == 0.0
+    assert cfg.env.max_episode_steps == 1000 and cfg.optim.gamma == 0.99 and cfg.replay_buffer.size == 1_000_000
+    assert list(cfg.network.hidden_sizes) == [256, 256]
+
+    td3 = resolve("td3", "env.name=Ant-v5")
+    assert td3.least.start_frames == 750_000 and td3.least.early_step == 500 and td3.noise.sigma_max == 0.3
+    assert td3.noise.sigma_min == 0.1 and td3.optim.actor_lr == td3.optim.critic_lr == 3e-4
+    assert resolve("td3", "env.name=Ant-v5", "collector.total_frames=100000").least.start_frames == 75_000
+    assert resolve("redq", "env.name=Humanoid-v5").least.omega_scale == 0.7
+    assert resolve("redq", "env.name=HalfCheetah-v5").least.omega_scale == 0.5
+    assert resolve("redq").least.q_reduction == "mean"
+    assert resolve("td3", "env.name=Humanoid-v5").least.omega_scale == 0.5
+    assert resolve("sac", "env.name=Walker2d-v5").least.start_frames == 500_000
+    assert resolve("sac", "least.start_frames=123").least.start_frames == 123  # explicit beats preset
+
+
+def test_pointmaze_preset():
+    cfg = resolve("sac", "env.name=pointmaze-medium")
+    assert cfg.optim.gamma == 0.95 and cfg.env.max_episode_steps == 50 and cfg.replay_buffer.size == 100_000
+    assert cfg.least.early_step == 20 and cfg.least.start_frames == 500_000
+    assert resolve("sac", "env.name=pointmaze-large").env.max_episode_steps == 100
+    assert resolve("sac", "env.name=pointmaze-small", "optim.gamma=0.99").optim.gamma == 0.99
+
+
+def test_backbone_presets_yield_to_the_command_line():
+    paper = resolve("td3", "preset=paper")
+    assert list(paper.network.hidden_sizes) == [256, 128]
+    assert paper.optim.actor_lr == 1e-4 and paper.optim.critic_lr == 1e-3 and paper.optim.batch_size == 128
+    assert resolve("td3", "preset=paper", "optim.batch_size=64").optim.batch_size == 64
+    sac = resolve("sac", "preset=paper")
+    assert sac.collector.init_random_frames == 5000 and list(sac.network.hidden_sizes) == [256, 256]
+    droq = resolve("sac", "preset=droq")
+    assert droq.network.critic_dropout == 0.01 and droq.network.critic_layer_norm and droq.optim.utd_ratio == 20
+    assert resolve("redq", "preset=paper").network.num_qvalue_nets == 10
+
+
+def test_eval_env_is_built_without_least():
+    cfg = resolve("td3", "env.max_episode_steps=10")
+    env = make_env(cfg)
+    try:
+        assert "least" not in env.observation_spec.keys()
+        assert env.rollout(20).shape[-1] == 10  # the time limit holds without LEAST
+    finally:
+        env.close()
+
+
+# -- checkpoints --------------------------------------------------------------------------------
+def test_checkpoint_write_is_atomic_and_latest_is_found(tmp_path):
+    folder = tmp_path / "checkpoints"
+    for frames in (500, 1500, 1000):
+        save_checkpoint({"frames": frames}, folder / f"ckpt_{frames:010d}.pt")
+    (folder / ".ckpt_0000002000.pt.tmp").write_bytes(b"half a file")  # a write killed midway
+    assert sorted(p.name for p in folder.iterdir() if p.suffix == ".tmp") == [".ckpt_0000002000.pt.tmp"]
+    latest = find_checkpoint(tmp_path)
+    assert latest.name == "ckpt_0000001500.pt" and load_checkpoint(latest)["frames"] == 1500
+    assert find_checkpoint(folder) == latest and find_checkpoint(latest) == latest
+    with pytest.raises(ValueError, match="resume"):
+        find_checkpoint(tmp_path / "empty")
+
+
+def test_truncate_csv_scalars(tmp_path):
+    scalars_dir = tmp_path / "exp" / "scalars" / "least"
+    scalars_dir.mkdir(parents=True)
+    (scalars_dir / "cuts.csv").write_text("100,1.0\n200,2.0\n300,3.0\n")
+    truncate_csv_scalars(tmp_path, 200)
+    assert (scalars_dir / "cuts.csv").read_text() == "100,1.0\n200,2.0\n"

@@ -1,0 +1,406 @@
+"""``make_*`` builders shared by the TD3, SAC and REDQ recipes (TorchRL SOTA-recipe style).
+
+Each builder takes the resolved config (see :func:`~torchrl_least.training.resolve_config`) and
+returns one TorchRL object. Algorithm-specific pieces (TD3's deterministic actor, the losses, the
+update step) stay in the recipes.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import random
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict.nn import InteractionType, NormalParamExtractor, TensorDictModule
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, ReplayBuffer, TensorSpec
+from torchrl.envs import (
+    Compose,
+    DoubleToFloat,
+    EnvBase,
+    EnvCreator,
+    GymEnv,
+    InitTracker,
+    ParallelEnv,
+    RewardSum,
+    SerialEnv,
+    StepCounter,
+    TransformedEnv,
+)
+from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.objectives import LossModule
+from torchrl.record.loggers import Logger, get_logger
+
+from torchrl_least import LEAST, LEAST_KEYS, AdaptiveGaussianNoise, LEASTValueHook
+from torchrl_least.training.checkpoint import CHECKPOINT_DIR, truncate_csv_scalars
+from torchrl_least.training.presets import env_preset
+
+__all__ = [
+    "ACTIVATIONS",
+    "OBSERVATION_KEY",
+    "REPLAY_EXCLUDED_KEYS",
+    "close_logger",
+    "env_seed",
+    "make_adam",
+    "make_base_env",
+    "make_collector",
+    "make_critic",
+    "make_env",
+    "make_eval_env",
+    "make_least",
+    "make_logger",
+    "make_noise",
+    "make_replay_buffer",
+    "make_tanh_normal_actor",
+    "maybe_compile",
+    "prepare_run_dir",
+    "seed_everything",
+]
+
+EVAL_SEED_TAG = 0x5EED_E7A1
+"""Mixed into the evaluation env's seed, which must differ from every training env's."""
+
+OBSERVATION_KEY = "observation"
+"""The flat float32 policy input of every task (MuJoCo's and the mazes')."""
+
+ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "leaky_relu": nn.LeakyReLU, "elu": nn.ELU}
+"""``network.activation`` choices."""
+
+REPLAY_EXCLUDED_KEYS = (LEAST_KEYS.q[0], ("next", LEAST_KEYS.q[0]))
+"""Batch entries the replay buffer does not store: LEAST's per-step diagnostics.
+
+No loss reads them, and leaving them out keeps the replay storage (its memory and its copy
+costs) the same with and without LEAST.
+"""
+
+
+# -- seeding ------------------------------------------------------------------------------------
+def seed_everything(seed: int) -> None:
+    """Seeds torch (CPU and CUDA), NumPy and Python's ``random`` from ``seed``."""
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+    random.seed(seed)
+
+
+def env_seed(seed: int, frames: int) -> int:
+    """The seed of the training env after ``frames`` frames.
+
+    A fresh run seeds with ``seed``; a resumed one with a seed derived from ``(seed, frames)``, so
+    it does not replay the episodes the run started with.
+    """
+    if frames == 0:
+        return seed
+    return int(np.random.SeedSequence([seed, frames]).generate_state(1)[0] >> 1)
+
+
+# -- environments -------------------------------------------------------------------------------
+def make_base_env(
+    env_name: str, max_episode_steps: int, maze_reward_type: str = "l2", maze_continuing_task: bool = False
+) -> EnvBase:
+    """One unbatched env of a preset task with float32 observations and a ``StepCounter`` time limit.
+
+    A module-level function of plain arguments, so ``ParallelEnv`` can pickle it.
+
+    Args:
+        env_name: a key of :data:`~torchrl_least.training.ENV_PRESETS`.
+        max_episode_steps: ``L``: the ``StepCounter`` truncates there.
+        maze_reward_type, maze_continuing_task: the mazes' ``reward_type`` and
+            ``continuing_task`` (see :func:`~torchrl_least.envs.make_dead_end_pointmaze`).
+    """
+    preset = env_preset(env_name)
+    if preset.kind == "pointmaze":
+        from torchrl_least.envs import make_dead_end_pointmaze
+
+        return make_dead_end_pointmaze(
+            preset.env_id,
+            max_episode_steps=max_episode_steps,
+            reward_type=maze_reward_type,
+            continuing_task=maze_continuing_task,
+        )
+    return TransformedEnv(GymEnv(preset.env_id), Compose(DoubleToFloat(), StepCounter(max_episode_steps)))
+
+
+def make_env(cfg: DictConfig, num_envs: int = 1, backend: str = "serial") -> TransformedEnv:
+    """The task of ``cfg.env``, ``num_envs`` copies batched, with episode bookkeeping transforms.
+
+    Training and evaluation envs are both built here, from scratch: the eval env never clones
+    the training env's transforms, so it can never carry LEAST (which the recipe appends to the
+    training env alone).
+
+    Args:
+        cfg: the resolved config.
+        num_envs: copies stepped together (a ``SerialEnv`` / ``ParallelEnv`` when > 1).
+        backend: ``"serial"`` (one process) or ``"parallel"`` (one process per env).
+    """
+    create = functools.partial(
+        make_base_env,
+        cfg.env.name,
+        cfg.env.max_episode_steps,
+        maze_reward_type=cfg.env.maze_reward_type,
+        maze_continuing_task=cfg.env.maze_continuing_task,
+    )
+    if num_envs == 1:
+        env = create()  # already a TransformedEnv: extend its transforms rather than nest it
+    elif backend == "parallel":
+        env = TransformedEnv(ParallelEnv(num_envs, EnvCreator(create)))
+    else:
+        env = TransformedEnv(SerialEnv(num_envs, create))
+    env.append_transform(InitTracker())
+    # RewardSum gives the return of every finished episode, cut or not, in ("next", "episode_reward").
+    env.append_transform(RewardSum())
+    return env
+
+
+def make_eval_env(cfg: DictConfig) -> TransformedEnv:
+    """The evaluation env: one copy of the task built from scratch (never LEAST), seeded apart.
+
+    Its seed is derived from ``cfg.seed`` so that it never repeats a training env's episodes.
+    """
+    env = make_env(cfg)
+    env.set_seed(int(np.random.SeedSequence([cfg.seed, EVAL_SEED_TAG]).generate_state(1)[0] >> 1))
+    return env
+
+
+# -- networks -----------------------------------------------------------------------------------
+def _mlp(cfg: DictConfig, in_features: int, out_features: int, device: torch.device, **kwargs) -> MLP:
+    return MLP(
+        in_features=in_features,
+        out_features=out_features,
+        num_cells=list(cfg.network.hidden_sizes),
+        activation_class=ACTIVATIONS[cfg.network.activation],
+        device=device,
+        **kwargs,
+    )
+
+
+def make_critic(
+    cfg: DictConfig, obs_dim: int, action_dim: int, device: torch.device, dropout: float = 0.0,
+    layer_norm: bool = False,
+) -> ValueOperator:
+    """Q(s, a): an MLP on ``[action, observation]``; DroQ adds dropout and layer norm per layer.
+
+    TorchRL's MLP orders each hidden layer Linear → Dropout → LayerNorm → activation, the
+    order of the DroQ paper. The losses stack ``num_qvalue_nets`` copies of it and vmap them.
+    """
+    kwargs = {}
+    if dropout > 0:
+        kwargs["dropout"] = dropout
+    if layer_norm:
+        kwargs["norm_class"] = nn.LayerNorm
+        kwargs["norm_kwargs"] = [{"normalized_shape": width} for width in cfg.network.hidden_sizes]
+    net = _mlp(cfg, obs_dim + action_dim, 1, device, **kwargs)
+    return ValueOperator(net, in_keys=["action", OBSERVATION_KEY])
+
+
+def make_tanh_normal_actor(cfg: DictConfig, obs_dim: int, action_spec: TensorSpec, device: torch.device):
+    """SAC's (and REDQ's) stochastic actor, as in TorchRL's SOTA SAC recipe.
+
+    A TanhNormal over the action box; its deterministic mode (used for evaluation and by
+    LEAST's value hook) is the squashed mean.
+    """
+    action_dim = action_spec.shape[-1]
+    net = nn.Sequential(
+        _mlp(cfg, obs_dim, 2 * action_dim, device),
+        NormalParamExtractor(
+            scale_mapping=f"biased_softplus_{cfg.network.default_policy_scale}", scale_lb=cfg.network.scale_lb
+        ),
+    )
+    module = TensorDictModule(net, in_keys=[OBSERVATION_KEY], out_keys=["loc", "scale"])
+    return ProbabilisticActor(
+        module,
+        in_keys=["loc", "scale"],
+        spec=action_spec,
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high, "tanh_loc": False},
+        default_interaction_type=InteractionType.RANDOM,
+        return_log_prob=False,
+    )
+
+
+def make_adam(params, lr: float, cfg: DictConfig) -> torch.optim.Adam:
+    """Adam on ``params`` (a parameter TensorDict or an iterable) with ``cfg.optim``'s eps and decay."""
+    if hasattr(params, "flatten_keys"):
+        params = list(params.flatten_keys().values())
+    return torch.optim.Adam(params, lr=lr, weight_decay=cfg.optim.weight_decay, eps=cfg.optim.adam_eps)
+
+
+# -- LEAST --------------------------------------------------------------------------------------
+def make_least(cfg: DictConfig, loss_module: LossModule) -> LEAST | None:
+    """The LEAST transform for the training env, fed by ``loss_module``'s live critics; ``None`` when off.
+
+    Args:
+        cfg: the resolved config; ``cfg.least`` holds the transform's arguments.
+        loss_module: the algorithm's TorchRL loss (TD3Loss, SACLoss or REDQLoss), with its value
+            estimator already made (the hook reads γ from it).
+    """
+    least_cfg = cfg.least
+    if not least_cfg.enabled:
+        return None
+    hook = LEASTValueHook.from_loss(loss_module, reduction=least_cfg.q_reduction)
+    return LEAST(
+        hook,
+        max_episode_steps=cfg.env.max_episode_steps,
+        start_frames=least_cfg.start_frames,
+        init_episodes=least_cfg.init_episodes,
+        max_episodes=least_cfg.max_episodes,
+        omega_scale=least_cfg.omega_scale,
+        statistic=least_cfg.statistic,
+        use_td_weight=least_cfg.use_td_weight,
+        clip_threshold=least_cfg.clip_threshold,
+        entropy_gamma=least_cfg.entropy_gamma,
+        entropy_every=least_cfg.entropy_every,
+        resize_step=least_cfg.resize_step,
+        entropy_baseline=least_cfg.entropy_baseline,
+        entropy_bins=least_cfg.entropy_bins,
+        noise_window=least_cfg.noise_window,
+        early_step=least_cfg.early_step,
+    )
+
+
+def make_noise(cfg: DictConfig, action_spec: TensorSpec, device: torch.device) -> AdaptiveGaussianNoise:
+    """The exploration noise: σ* alone without LEAST, Eq. noise's schedule in β with it.
+
+    Without LEAST no ``("least", "stop_rate")`` reaches the policy, so σ = σ* = ``noise.sigma_min``:
+    TD3's N(0, 0.1²), and for SAC / REDQ σ* = 0 (adds exactly zero: the vanilla algorithm, with the
+    same random-number stream as a LEAST run).
+    """
+    return AdaptiveGaussianNoise(
+        action_spec,
+        sigma_min=cfg.noise.sigma_min,
+        sigma_max=cfg.noise.sigma_max,
+        temperature=cfg.noise.temperature,
+        offset=cfg.noise.offset,
+    ).to(device)
+
+
+# -- data ---------------------------------------------------------------------------------------
+def make_collector(cfg: DictConfig, env: EnvBase, policy, frames_done: int = 0) -> Collector:
+    """The synchronous collector for the frames still to collect after ``frames_done``.
+
+    A resumed run gets the remaining budget and the remaining random warm-up. The env is
+    stepped on the CPU, the policy runs on ``cfg.device`` and batches are stored where the
+    replay buffer lives.
+    """
+    device = torch.device(cfg.device)
+    init_random_frames = max(cfg.collector.init_random_frames - frames_done, 0)
+    collector = Collector(
+        env,
+        policy,
+        frames_per_batch=cfg.collector.frames_per_batch,
+        total_frames=cfg.collector.total_frames - frames_done,
+        init_random_frames=init_random_frames,
+        policy_device=device,
+        env_device=torch.device("cpu"),
+        storing_device=torch.device(cfg.replay_buffer.device or cfg.device),
+        reset_at_each_iter=False,
+    )
+    collector.set_seed(env_seed(cfg.seed, frames_done))
+    return collector
+
+
+def make_replay_buffer(cfg: DictConfig) -> ReplayBuffer:
+    """A uniform replay buffer, preallocated at the first write (``LazyTensorStorage``).
+
+    Prioritized replay is not offered: torchrl's C++ extension, which it needs, does not load
+    against the pinned torch.
+    """
+    storage = LazyTensorStorage(cfg.replay_buffer.size, device=torch.device(cfg.replay_buffer.device or cfg.device))
+    return ReplayBuffer(storage=storage, batch_size=cfg.optim.batch_size)
+
+
+# -- logging ------------------------------------------------------------------------------------
+def make_logger(cfg: DictConfig, resume_frames: int | None = None, resume_state: dict | None = None) -> Logger | None:
+    """A TorchRL logger writing under ``cfg.logger.log_dir``; ``None`` for ``logger.backend=none``.
+
+    ``csv`` writes ``<log_dir>/<exp_name>/scalars/<metric>.csv``; ``wandb`` writes its run under
+    ``<log_dir>/wandb`` and, with ``logger.mode=offline``, needs no network.
+
+    Args:
+        cfg: the resolved config.
+        resume_frames: on resume, the checkpoint's frames: CSV rows logged after them by the
+            interrupted run are dropped, since the resumed run logs those frames again.
+        resume_state: on resume, what :func:`logger_state` returned when the checkpoint was
+            written (the wandb run id, so the resumed run continues the same wandb run).
+    """
+    backend = cfg.logger.backend
+    if backend in (None, "", "none"):
+        return None
+    if resume_frames is not None:
+        truncate_csv_scalars(os.path.join(cfg.logger.log_dir, cfg.logger.exp_name), resume_frames)
+    if backend == "wandb":
+        offline = cfg.logger.mode == "offline"
+        if offline:
+            # Why: WandbLogger only sets WANDB_MODE when it starts the run; set it before, so
+            # nothing earlier tries the network either.
+            os.environ["WANDB_MODE"] = "offline"
+        wandb_kwargs = {
+            "offline": offline,
+            "mode": cfg.logger.mode,
+            "project": cfg.logger.project_name,
+            "group": cfg.logger.group_name,
+            "config": OmegaConf.to_container(cfg, resolve=True),
+            "log_env_packages": False,
+        }
+        if resume_state and resume_state.get("wandb_id"):
+            wandb_kwargs["id"] = resume_state["wandb_id"]
+        return get_logger(
+            "wandb", logger_name=cfg.logger.log_dir, experiment_name=cfg.logger.exp_name, wandb_kwargs=wandb_kwargs
+        )
+    return get_logger(backend, logger_name=cfg.logger.log_dir, experiment_name=cfg.logger.exp_name)
+
+
+def prepare_run_dir(cfg: DictConfig) -> Path:
+    """Creates the run folder, writes the resolved config there, returns the checkpoint folder.
+
+    ``<log_dir>/config.yaml`` is the config the run really used (presets applied, nulls filled);
+    Hydra's own ``.hydra/config.yaml`` holds the unresolved one.
+    """
+    log_dir = Path(cfg.logger.log_dir)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    OmegaConf.save(cfg, log_dir / "config.yaml")
+    return log_dir / CHECKPOINT_DIR
+
+
+def close_logger(logger: Logger | None) -> None:
+    """Flushes and closes ``logger`` (for wandb: finishes the run, which writes an offline run's files)."""
+    if logger is None:
+        return
+    experiment = getattr(logger, "experiment", None)
+    if type(logger).__name__ == "WandbLogger" and hasattr(experiment, "finish"):
+        experiment.finish()
+    elif hasattr(experiment, "close"):
+        experiment.close()  # tensorboard's SummaryWriter
+
+
+def maybe_compile(update: Callable, cfg: DictConfig) -> Callable:
+    """``torch.compile`` and / or CUDA-graph the update step, as ``cfg.compile`` asks (the SOTA recipes' logic).
+
+    A compiled step may run as a CUDA graph ("reduce-overhead", or ``compile.cudagraphs``), whose
+    outputs are overwritten by the next replay: the wrapper marks each step and returns a copy.
+
+    Args:
+        update: the update function (``sampled tensordict, ... -> loss tensordict``).
+        cfg: the resolved config.
+    """
+    if not (cfg.compile.compile or cfg.compile.cudagraphs):
+        return update
+    compiled = update
+    if cfg.compile.compile:
+        mode = cfg.compile.compile_mode or ("default" if cfg.compile.cudagraphs else "reduce-overhead")
+        compiled = torch.compile(compiled, mode=mode)
+    if cfg.compile.cudagraphs:
+        from tensordict.nn import CudaGraphModule
+
+        compiled = CudaGraphModule(compiled, in_keys=[], out_keys=[], warmup=5)
+
+    def step(*args, **kwargs):
+        torch.compiler.cudagraph_mark_step_begin()
+        return compiled(*args, **kwargs).clone()
+
+    return step
