@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test lint demo bench clean
+.PHONY: venv test test-fast lint demo bench bench-recipes clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -20,11 +20,21 @@ test: $(STAMP)
 	MUJOCO_GL=egl $(PY) -m pytest -q
 	$(VENV)/bin/ruff check .
 
+test-fast: $(STAMP)
+	MUJOCO_GL=egl $(PY) -m pytest -q -m "not slow"
+
+# The README's main job: SAC vs SAC+LEAST on the dead-end PointMaze, a plot and a one-line summary.
+demo: $(STAMP)
+	MUJOCO_GL=egl $(PY) recipes/demo.py
+
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
 bench: $(STAMP)
 	$(PY) benchmarks/least_overhead.py
+
+bench-recipes: $(STAMP)
+	MUJOCO_GL=egl $(PY) benchmarks/recipe_throughput.py
 
 clean:
 	rm -rf $(VENV)

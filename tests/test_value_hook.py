@@ -200,3 +200,42 @@ def test_float64_action_from_inverse_transforms_is_cast_to_the_critic_dtype():
         out = hook(td64.clone())
         torch.testing.assert_close(out[LEAST_KEYS.q], expected[LEAST_KEYS.q])
         assert out["action"].dtype == torch.float64  # the caller's tensordict keeps its action
+
+
+def test_fused_actor_paths_of_the_recipes_equal_the_module_path():
+    """TD3's MLP + TanhModule and SAC's TanhNormal ProbabilisticActor, as the recipes build them."""
+    from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictSequential
+    from torchrl.modules import MLP, ProbabilisticActor, TanhModule, TanhNormal
+    from torchrl.objectives import SACLoss, TD3Loss
+
+    from factories import make_critic
+
+    spec = Bounded(-0.4, 0.4, shape=(ACT,))  # non-trivial bounds, as Humanoid's
+    td3_actor = TensorDictSequential(
+        TensorDictModule(MLP(in_features=OBS, out_features=ACT, num_cells=[16]), ["observation"], ["param"]),
+        TanhModule(in_keys=["param"], out_keys=["action"], spec=spec),
+    )
+    sac_actor = ProbabilisticActor(
+        TensorDictModule(torch.nn.Sequential(MLP(in_features=OBS, out_features=2 * ACT, num_cells=[16]),
+                                             NormalParamExtractor()), ["observation"], ["loc", "scale"]),
+        in_keys=["loc", "scale"], spec=spec, distribution_class=TanhNormal,
+        distribution_kwargs={"low": spec.space.low, "high": spec.space.high, "tanh_loc": False},
+    )
+    losses = [TD3Loss(td3_actor, make_critic(OBS, ACT), action_spec=spec),
+              SACLoss(sac_actor, make_critic(OBS, ACT), action_spec=spec)]
+    for loss in losses:
+        loss.make_value_estimator(gamma=0.99)
+        hook = LEASTValueHook.from_loss(loss)
+        assert hook._fused_actor is not None, type(loss).__name__
+        td = transition()
+        fused = hook(td.clone())[LEAST_KEYS.td_error]
+        with torch.no_grad():  # the actor's live parameters are used, not a copy
+            for p in loss.actor_network_params.values(True, True):
+                p.mul_(1.5)
+        moved = hook(td.clone())[LEAST_KEYS.td_error]
+        hook._fused_actor = None
+        hook.__dict__["_actor_params"] = None if isinstance(loss, SACLoss) else loss.target_actor_network_params
+        generic = hook(td.clone())[LEAST_KEYS.td_error]
+        torch.testing.assert_close(moved, generic, rtol=1e-5, atol=1e-5, msg=type(loss).__name__)
+        if isinstance(loss, SACLoss):
+            assert not torch.allclose(fused, moved)

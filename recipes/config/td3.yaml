@@ -56,7 +56,7 @@ noise:                           # exploration noise: σ* alone without LEAST, r
 
 logger:
   backend: csv                   # csv, wandb, tensorboard or none
-  mode: online                   # wandb: online, offline (no network needed) or disabled
+  mode: offline                  # wandb: offline (no network needed; `wandb sync` later), online or disabled
   project_name: torchrl_least    # wandb project
   group_name: null               # wandb group
   exp_name: null                 # null: <algo>_<env>_<least|vanilla>_seed<seed>

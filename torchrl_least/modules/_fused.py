@@ -19,7 +19,7 @@ from tensordict.nn import TensorDictModule
 from torch import Tensor, nn
 from torchrl.modules import MLP
 
-__all__ = ["fused_mlp_forward"]
+__all__ = ["fused_mlp_forward", "fused_actor_forward"]
 
 _ELEMENTWISE = (nn.ReLU, nn.Tanh, nn.ELU, nn.LeakyReLU, nn.SiLU, nn.GELU, nn.Sigmoid, nn.Identity,
                 nn.Softplus, nn.Mish)
@@ -42,10 +42,13 @@ def _chain(module: nn.Module, prefix: tuple[str, ...]) -> list[tuple[tuple[str, 
     return None
 
 
-def fused_mlp_forward(module: nn.Module) -> Callable[[TensorDictBase, TensorDictBase], Tensor] | None:
+def fused_mlp_forward(
+    module: nn.Module, prefix: tuple[str, ...] = ()
+) -> Callable[[TensorDictBase, TensorDictBase], Tensor] | None:
     """A function ``(inputs, params) -> (num_nets, *batch, out)`` equal to ``module`` under each params slice.
 
-    ``params`` are stacked along a leading dimension (or unstacked for one network).
+    ``params`` are stacked along a leading dimension (or unstacked for one network); ``prefix``
+    is where ``module``'s parameters sit in them (``()`` when ``params`` are its own).
     Returns ``None`` when ``module`` is not a ``TensorDictModule`` over a plain MLP with
     one output, in which case callers should use ``vmap``.
     """
@@ -56,18 +59,23 @@ def fused_mlp_forward(module: nn.Module) -> Callable[[TensorDictBase, TensorDict
         or len(module.out_keys) != 1
     ):
         return None
-    layers = _chain(module.module, ("module",))
-    if not layers or not isinstance(layers[0][1], nn.Linear):
-        return None
     # nn.Sequential takes one input; torchrl's MLP concatenates several.
     if len(module.in_keys) > 1 and not isinstance(module.module, MLP):
         return None
-    in_keys = list(module.in_keys)
+    return _chain_forward(module.module, (*prefix, "module"), list(module.in_keys))
+
+
+def _chain_forward(network: nn.Module, prefix: tuple[str, ...], in_keys: list):
+    """The fused forward of ``network`` (parameters under ``prefix``) on ``in_keys``, or None."""
+    layers = _chain(network, prefix)
+    if not layers or not isinstance(layers[0][1], nn.Linear):
+        return None
+    first_weight = (*layers[0][0], "weight")
 
     def forward(inputs: TensorDictBase, params: TensorDictBase) -> Tensor:
         # The env's inverse transforms may hand back a float64 action: compute in the weights' dtype.
-        dtype = params[(*layers[0][0], "weight")].dtype
-        x = torch.cat([inputs[key].to(dtype) for key in in_keys], dim=-1) if len(in_keys) > 1 else inputs[in_keys[0]].to(dtype)
+        dtype = params[first_weight].dtype
+        x = torch.cat([inputs[key].to(dtype) for key in in_keys], dim=-1)
         batch_shape = x.shape[:-1]
         x = x.reshape(1, -1, x.shape[-1])
         stacked = params.batch_dims == 1
@@ -87,3 +95,68 @@ def fused_mlp_forward(module: nn.Module) -> Callable[[TensorDictBase, TensorDict
         return x.reshape(num_nets, *batch_shape, x.shape[-1])
 
     return forward
+
+
+def fused_actor_forward(actor: nn.Module) -> Callable[[TensorDictBase, TensorDictBase], Tensor] | None:
+    """The deterministic action of ``actor`` under given parameters, fused, or None.
+
+    Covers the two actors TorchRL's TD3 and SAC recipes build:
+
+    - ``TensorDictSequential(TensorDictModule(MLP), TanhModule)`` (TD3): the MLP, then
+      ``TanhModule``'s squashing into its bounds;
+    - ``ProbabilisticActor(TensorDictModule(Sequential(MLP, NormalParamExtractor)))`` with a
+      ``TanhNormal(tanh_loc=False)`` (SAC, REDQ): the deterministic sample, the loc squashed
+      into ``[low, high]``.
+
+    The result is ``(1, *batch, action_dim)`` like :func:`fused_mlp_forward`'s.
+    """
+    from tensordict.nn import NormalParamExtractor, TensorDictSequential
+    from torchrl.modules import ProbabilisticActor, TanhModule, TanhNormal
+
+    plain = fused_mlp_forward(actor)
+    if plain is not None:
+        return plain
+    if type(actor) is TensorDictSequential and len(actor.module) == 2 and isinstance(actor.module[1], TanhModule):
+        body, squash = actor.module
+        mlp = fused_mlp_forward(body, ("module", "0"))
+        if mlp is None or len(squash.in_keys) != 1 or list(body.out_keys) != list(squash.in_keys):
+            return None
+        out_key = squash.out_keys[0]
+        name = out_key if isinstance(out_key, str) else "_".join(out_key)
+        # the bounds are buffers of TanhModule, so they are read from params like the weights
+        low_key, high_key = ("module", "1", f"{name}_low"), ("module", "1", f"{name}_high")
+
+        def td3_forward(inputs: TensorDictBase, params: TensorDictBase) -> Tensor:
+            low, high = params[low_key], params[high_key]
+            if params.batch_dims:
+                low, high = low.unsqueeze(-2), high.unsqueeze(-2)
+            feature = mlp(inputs, params).tanh()
+            if squash.clamp:
+                eps = torch.finfo(feature.dtype).resolution
+                feature = feature.clamp(-1 + eps, 1 - eps)
+            if squash.non_trivial:
+                feature = low + (high - low) * (feature + 1) / 2
+            return feature
+
+        return td3_forward
+
+    if type(actor) is ProbabilisticActor and len(actor.module) == 2:
+        body, head = actor.module
+        if head.distribution_class is not TanhNormal or head.distribution_kwargs.get("tanh_loc", False):
+            return None
+        if not (type(body) is TensorDictModule and isinstance(body.module, nn.Sequential)
+                and len(body.module) == 2 and isinstance(body.module[1], NormalParamExtractor)):
+            return None
+        mlp = _chain_forward(body.module[0], ("module", "0", "module", "0"), list(body.in_keys))
+        if mlp is None:
+            return None
+        low = torch.as_tensor(head.distribution_kwargs.get("low", -1.0))
+        high = torch.as_tensor(head.distribution_kwargs.get("high", 1.0))
+
+        def sac_forward(inputs: TensorDictBase, params: TensorDictBase) -> Tensor:
+            loc = mlp(inputs, params).chunk(2, dim=-1)[0]
+            return low.to(loc) + (high.to(loc) - low.to(loc)) * (loc.tanh() + 1) / 2
+
+        return sac_forward
+
+    return None

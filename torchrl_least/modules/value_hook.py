@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import Tensor
@@ -14,7 +14,7 @@ from torchrl.objectives import DDPGLoss, LossModule, REDQLoss, SACLoss, TD3Loss
 from torchrl.objectives.utils import _vmap_func
 
 from torchrl_least.keys import LEAST_KEYS
-from torchrl_least.modules._fused import fused_mlp_forward
+from torchrl_least.modules._fused import fused_actor_forward, fused_mlp_forward
 
 __all__ = ["LEASTValueHook"]
 
@@ -120,11 +120,14 @@ class LEASTValueHook(TensorDictModuleBase):
         self._vmap_critic = _vmap_func(critic, (0, 0), randomness="different") if critic_params.batch_dims else None
         self._param_dtype = next(iter(critic_params.values(True, True))).dtype
         self._fused_critic = fused_mlp_forward(critic)
-        # π with parameters other than its own (TD3's target actor) is fused too when it is a
-        # plain MLP; a probabilistic actor runs as a module in its deterministic mode.
-        self._fused_actor = fused_mlp_forward(actor) if actor_params is not None else None
-        if actor_params is not None and _same_tensors(actor_params, actor):
-            self.__dict__["_actor_params"] = None
+        # π is fused too when it is one of TorchRL's usual actors (see fused_actor_forward);
+        # otherwise it runs as a module, swapping in actor_params unless they are its own.
+        if actor_params is None:
+            actor_params = TensorDict.from_module(actor)  # views of the live parameters
+        self._fused_actor = fused_actor_forward(actor)
+        if self._fused_actor is None and _same_tensors(actor_params, actor):
+            actor_params = None
+        self.__dict__["_actor_params"] = actor_params
         self.in_keys = [
             *critic.in_keys,
             *(("next", key) if isinstance(key, str) else ("next", *key) for key in actor.in_keys),
