@@ -204,11 +204,10 @@ def test_float64_action_from_inverse_transforms_is_cast_to_the_critic_dtype():
 
 def test_fused_actor_paths_of_the_recipes_equal_the_module_path():
     """TD3's MLP + TanhModule and SAC's TanhNormal ProbabilisticActor, as the recipes build them."""
+    from factories import make_critic
     from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictSequential
     from torchrl.modules import MLP, ProbabilisticActor, TanhModule, TanhNormal
     from torchrl.objectives import SACLoss, TD3Loss
-
-    from factories import make_critic
 
     spec = Bounded(-0.4, 0.4, shape=(ACT,))  # non-trivial bounds, as Humanoid's
     td3_actor = TensorDictSequential(
