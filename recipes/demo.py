@@ -1,0 +1,96 @@
+"""The README's main job: SAC vs SAC+LEAST on the medium dead-end PointMaze, in a few minutes.
+
+Runs ``recipes/sac_least.py`` twice from the same seed — LEAST off (vanilla SAC) and on — side
+by side (one process each, one thread each: that is what a 2-core machine runs best), then reads
+their CSV logs, draws the learning curves and prints a one-line summary.
+
+    python recipes/demo.py                  # ~5 minutes on 2 CPU cores
+    python recipes/demo.py --frames 50000   # longer, closer to the paper's regime
+
+The budget is far below the paper's 1e6 frames: the demo shows the machinery end to end
+(cuts, frames saved, the noise schedule, the evaluation score), not the paper's final numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # run from a clone without installing
+
+from torchrl_least.analysis import plot_learning_curves, read_scalars  # noqa: E402
+
+VARIANTS = {"SAC": "false", "SAC+LEAST": "true"}
+PLOTTED = ["eval/normalized_score", "train/episode_length", "least/frames_saved"]
+
+
+def launch(label: str, enabled: str, args, log_dir: Path) -> subprocess.Popen:
+    overrides = [
+        "env.name=pointmaze-medium",
+        f"seed={args.seed}",
+        f"least.enabled={enabled}",
+        f"collector.total_frames={args.frames}",
+        f"collector.init_random_frames={args.random_frames}",
+        "collector.frames_per_batch=500",
+        f"least.start_frames={args.start_frames}",
+        f"least.init_episodes={args.init_episodes}",
+        f"logger.eval_every={args.eval_every}",
+        "logger.log_every=1",
+        "logger.eval_episodes=5",
+        "logger.backend=csv",
+        f"logger.log_dir={log_dir}",
+        "checkpoint.every=0",
+        f"hydra.run.dir={log_dir}",
+    ]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    log = open(log_dir.parent / f"{log_dir.name}.log", "w")
+    print(f"[demo] {label}: python recipes/sac_least.py {' '.join(overrides)}")
+    return subprocess.Popen([sys.executable, str(ROOT / "recipes" / "sac_least.py"), *overrides],
+                            stdout=log, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
+
+
+def last(metrics: dict, name: str, default=float("nan")) -> float:
+    values = metrics.get(name)
+    return float(values[-1, 1]) if values is not None and len(values) else default
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--frames", type=int, default=12_000, help="frames per agent")
+    parser.add_argument("--random-frames", type=int, default=2_000, help="uniform-random warm-up frames")
+    parser.add_argument("--start-frames", type=int, default=4_000, help="LEAST's start (scaled to the budget)")
+    parser.add_argument("--init-episodes", type=int, default=40, help="LEAST's initial reflection-set size")
+    parser.add_argument("--eval-every", type=int, default=2_000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=ROOT / "runs" / "demo")
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    procs = {label: launch(label, enabled, args, args.out / label.replace("+", "_").lower())
+             for label, enabled in VARIANTS.items()}
+    failed = [label for label, proc in procs.items() if proc.wait() != 0]
+    if failed:
+        for label in failed:
+            print(f"[demo] {label} failed; its log: {args.out / (label.replace('+', '_').lower() + '.log')}")
+        return 1
+    runs = {label: read_scalars(args.out / label.replace("+", "_").lower()) for label in VARIANTS}
+    figure = plot_learning_curves({label: [run] for label, run in runs.items()}, PLOTTED,
+                                  args.out / "learning_curves.png",
+                                  title=f"dead-end PointMaze (medium), {args.frames} frames, seed {args.seed}")
+    vanilla, least = runs["SAC"], runs["SAC+LEAST"]
+    print(
+        f"[demo] {args.frames} frames in {time.perf_counter() - start:.0f} s | final normalized score: "
+        f"SAC {last(vanilla, 'eval/normalized_score'):.1f}, SAC+LEAST {last(least, 'eval/normalized_score'):.1f} "
+        f"| LEAST cut {last(least, 'least/num_cuts', 0):.0f} episodes, saved {last(least, 'least/frames_saved', 0):.0f} "
+        f"frames | plot: {figure}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
