@@ -158,9 +158,11 @@ class ReflectionSet(nn.Module):
         q_traces = np.where(past_end, np.nan, q_traces)
         td_error_traces = np.where(past_end, np.nan, td_error_traces)
         if past_end.any():
-            pool = np.concatenate([self._history[0, : self.num_stored], q_traces])
-            _, column_min, _ = column_summary(pool)
-            q_traces = np.where(past_end, column_min, q_traces)
+            # only the columns after the shortest episode's end need a minimum; fmin skips NaN
+            first = int(lengths.min())
+            pool = np.concatenate([self._history[0, : self.num_stored, first:], q_traces[:, first:]])
+            column_min = np.fmin.reduce(pool, axis=0)
+            q_traces[:, first:] = np.where(past_end[:, first:], column_min, q_traces[:, first:])
         if num_new > self.max_episodes:  # only the newest fit
             q_traces, td_error_traces = q_traces[-self.max_episodes :], td_error_traces[-self.max_episodes :]
             lengths, num_new = lengths[-self.max_episodes :], self.max_episodes
