@@ -63,12 +63,14 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=12_000, help="frames per agent")
     parser.add_argument("--random-frames", type=int, default=2_000, help="uniform-random warm-up frames")
-    parser.add_argument("--start-frames", type=int, default=4_000, help="LEAST's start (scaled to the budget)")
+    parser.add_argument("--start-frames", type=int, default=None, help="LEAST's start; default: a third of --frames")
     parser.add_argument("--init-episodes", type=int, default=40, help="LEAST's initial reflection-set size")
     parser.add_argument("--eval-every", type=int, default=2_000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "demo")
     args = parser.parse_args()
+    if args.start_frames is None:
+        args.start_frames = args.frames // 3
     args.out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     procs = {label: launch(label, enabled, args, args.out / label.replace("+", "_").lower())
