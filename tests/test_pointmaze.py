@@ -327,3 +327,15 @@ def test_bad_score_and_distance_inputs_raise():
         normalized_score(-1.0, "small")
     with pytest.raises(ValueError, match="position"):
         maze_distance([0.0, 0.0, 0.0], "small")
+
+
+def test_building_a_maze_leaves_no_file_in_the_temp_folder():
+    import glob
+    import tempfile
+
+    pattern = f"{tempfile.gettempdir()}/ant_maze*.xml"
+    before = set(glob.glob(pattern))
+    env = make_dead_end_pointmaze("small", seed=0)
+    env.rollout(3)  # the compiled model still works without its file
+    env.close()
+    assert set(glob.glob(pattern)) - before == set()

@@ -13,7 +13,10 @@ to the goal as the crow flies scores as poorly as it deserves.
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import os
+import tempfile
 from collections import deque
 
 import gymnasium
@@ -350,7 +353,21 @@ def _make_gym_env(size, reward_type, continuing_task, gym_steps, from_pixels) ->
         max_episode_steps=gym_steps,
         render_mode="rgb_array" if from_pixels else None,
     )
+    _remove_maze_xml(env)
     return _SuccessArray(_NegativeDistanceReward(env) if reward_type == "l2" else env)
+
+
+def _remove_maze_xml(env: gymnasium.Env) -> None:
+    """Delete the MJCF file gymnasium-robotics wrote for this maze (it never does).
+
+    ``Maze.make_maze`` saves every maze it builds as ``<tmp>/ant_maze<time>.xml`` and leaves it
+    there; MuJoCo has compiled the model by now, so the file is no longer needed. Without
+    this a test run leaves hundreds of files in the temp folder.
+    """
+    path = getattr(getattr(env.unwrapped, "point_env", None), "fullpath", None)
+    if path and os.path.basename(path).startswith("ant_maze") and os.path.dirname(path) == tempfile.gettempdir():
+        with contextlib.suppress(OSError):
+            os.remove(path)
 
 
 def make_dead_end_pointmaze(
