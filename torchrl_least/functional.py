@@ -15,6 +15,7 @@ import torch
 from torch import Tensor
 
 __all__ = [
+    "STATISTICS",
     "TINY_TD_ERROR",
     "column_summary",
     "loss_ratio_weight",
@@ -28,7 +29,8 @@ __all__ = [
 #: exactly does not produce an infinite weight.
 TINY_TD_ERROR = 1e-8
 
-_STATISTICS = ("median", "mean")
+STATISTICS = ("median", "mean")
+"""The column statistics LEAST can center its thresholds on."""
 
 
 def column_summary(values: np.ndarray, statistic: str = "median") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -45,8 +47,8 @@ def column_summary(values: np.ndarray, statistic: str = "median") -> tuple[np.nd
         >>> column_summary(history)
         (array([ 2., nan]), array([ 1., nan]), array([ 4., nan]))
     """
-    if statistic not in _STATISTICS:
-        raise ValueError(f"statistic must be one of {_STATISTICS}, got {statistic!r}")
+    if statistic not in STATISTICS:
+        raise ValueError(f"statistic must be one of {STATISTICS}, got {statistic!r}")
     values = np.asarray(values)
     trailing = values.shape[1:]
     flat = values.reshape(values.shape[0], -1)

@@ -11,14 +11,20 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Sequence
-from typing import Any
 
-import torch
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_least.drqv2.presets import LEAST_DMC, dmc_task
 from torchrl_least.training.checkpoint import find_checkpoint, load_checkpoint
-from torchrl_least.training.config import command_line_overrides, overridden_keys
+from torchrl_least.training.config import (  # the same checks, so errors read alike in every recipe
+    _choice,
+    _device,
+    _hydra_output_dir,
+    _int,
+    _number,
+    command_line_overrides,
+    overridden_keys,
+)
 
 __all__ = ["ALGORITHM", "resolve_drq_config", "validate_drq_config"]
 
@@ -85,49 +91,7 @@ def _fill_task_defaults(cfg: DictConfig) -> None:
     cfg.logger.log_dir = os.path.abspath(os.path.expanduser(cfg.logger.log_dir))
 
 
-def _hydra_output_dir() -> str | None:
-    from hydra.core.hydra_config import HydraConfig
-
-    return HydraConfig.get().runtime.output_dir if HydraConfig.initialized() else None
-
-
-# -- checks ---------------------------------------------------------------------------------------
-def _int(cfg: DictConfig, key: str, minimum: int) -> int:
-    value = OmegaConf.select(cfg, key)
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ValueError(f"{key} must be an int >= {minimum}, got {value!r}")
-    return value
-
-
-def _number(cfg: DictConfig, key: str, low: float, high: float = math.inf, low_open: bool = False) -> float:
-    value = OmegaConf.select(cfg, key)
-    ok = (
-        isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-        and (value > low if low_open else value >= low) and value <= high
-    )
-    if not ok:
-        raise ValueError(f"{key} must be a number in {'(' if low_open else '['}{low}, {high}], got {value!r}")
-    return float(value)
-
-
-def _choice(cfg: DictConfig, key: str, choices: Sequence[Any]) -> Any:
-    value = OmegaConf.select(cfg, key)
-    if value not in choices:
-        raise ValueError(f"{key} must be one of {list(choices)}, got {value!r}")
-    return value
-
-
-def _device(cfg: DictConfig, key: str) -> torch.device:
-    value = OmegaConf.select(cfg, key)
-    try:
-        device = torch.device(value)
-    except (RuntimeError, TypeError) as err:
-        raise ValueError(f"{key} must be a torch device (cpu, cuda, cuda:1, ...), got {value!r}") from err
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"{key}={value!r} but no CUDA device is available here (torch.cuda.is_available() is False)")
-    return device
-
-
+# -- checks: the shared validators of torchrl_least.training.config -----------------------------
 def validate_drq_config(cfg: DictConfig) -> None:
     """Checks a resolved config; raises a ``ValueError`` naming the first bad key."""
     _int(cfg, "seed", 0)

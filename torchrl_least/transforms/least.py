@@ -16,13 +16,12 @@ from torch import Tensor
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
-from torchrl_least.functional import loss_ratio_weight, stop_decision, stop_threshold
+from torchrl_least.functional import STATISTICS, loss_ratio_weight, stop_decision, stop_threshold
 from torchrl_least.keys import LEAST_KEYS
 from torchrl_least.reflection_set import ReflectionSet, _check_positive_int
 
 __all__ = ["LEAST", "LEASTCounters"]
 
-_STATISTICS = ("median", "mean")
 
 
 @dataclasses.dataclass
@@ -157,8 +156,8 @@ class LEAST(Transform):
             raise ValueError(f"start_frames must be a non-negative int, got {start_frames!r}")
         if not isinstance(omega_scale, (int, float)) or not math.isfinite(omega_scale) or omega_scale <= 0:
             raise ValueError(f"omega_scale must be a finite float > 0, got {omega_scale!r}")
-        if statistic not in _STATISTICS:
-            raise ValueError(f"statistic must be one of {_STATISTICS}, got {statistic!r}")
+        if statistic not in STATISTICS:
+            raise ValueError(f"statistic must be one of {STATISTICS}, got {statistic!r}")
         if entropy_gamma is not None and (not math.isfinite(entropy_gamma) or entropy_gamma < 0):
             raise ValueError(f"entropy_gamma must be a float >= 0 or None, got {entropy_gamma!r}")
         _check_positive_int("entropy_every", entropy_every)
