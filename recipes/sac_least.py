@@ -29,6 +29,7 @@ from torchrl_least.training import (
     BatchMetrics,
     LossMeter,
     Throughput,
+    critic_fau,
     evaluate,
     finish_run,
     log_metrics,
@@ -37,14 +38,17 @@ from torchrl_least.training import (
     make_critic,
     make_env,
     make_eval_env,
+    make_fused_loss,
     make_least,
     make_noise,
     make_replay_buffer,
+    make_replay_snapshot,
     make_tanh_normal_actor,
     maybe_compile,
     next_multiple,
     resolve_config,
     seed_everything,
+    set_num_threads,
     start_run,
 )
 
@@ -68,10 +72,29 @@ def make_loss_module(cfg: DictConfig, actor, critic, action_spec) -> tuple[SACLo
     return loss_module, SoftUpdate(loss_module, eps=cfg.optim.target_update_polyak)
 
 
+def make_update(loss, optimizer, target_updater: SoftUpdate):
+    """One SAC update on a sampled batch: actor, critic and α losses, one optimiser step, the target update.
+
+    ``loss`` is the ``SACLoss`` or its fused view (:func:`~torchrl_least.training.make_fused_loss`):
+    both give the same losses.
+    """
+
+    def update(sampled: TensorDict) -> TensorDict:
+        loss_td = loss(sampled)
+        (loss_td["loss_actor"] + loss_td["loss_qvalue"] + loss_td["loss_alpha"]).backward()
+        optimizer.step()
+        optimizer.zero_grad(set_to_none=True)
+        target_updater.step()
+        return loss_td.select(*LOGGED_LOSSES, strict=False).detach()
+
+    return update
+
+
 @hydra.main(version_base=None, config_path="config", config_name="sac")
 def main(cfg: DictConfig) -> None:
     cfg = resolve_config(cfg, ALGORITHM)  # presets, resume and every check, before anything is built
     device = torch.device(cfg.device)
+    set_num_threads(cfg.num_threads)
     seed_everything(cfg.seed)
 
     # Environments: training (batched) and evaluation, each built from scratch.
@@ -112,16 +135,11 @@ def main(cfg: DictConfig) -> None:
     }
     checkpointer, counters, logger = start_run(cfg, ALGORITHM, parts, replay_buffer)
     collector = make_collector(cfg, train_env, policy, frames_done=counters.frames)
+    # LEAST: Q̂ and TD error of the last collected transitions, saved at logger.snapshot_frames (vanilla too)
+    snapshots = make_replay_snapshot(cfg, least, loss_module, counters.frames)
 
-    def update(sampled: TensorDict) -> TensorDict:
-        loss_td = loss_module(sampled)
-        (loss_td["loss_actor"] + loss_td["loss_qvalue"] + loss_td["loss_alpha"]).backward()
-        optimizer.step()
-        optimizer.zero_grad(set_to_none=True)
-        target_updater.step()
-        return loss_td.select(*LOGGED_LOSSES, strict=False).detach()
-
-    update = maybe_compile(update, cfg)
+    # The update step: TorchRL's SAC loss, evaluated through fused forwards when the networks allow.
+    update = maybe_compile(make_update(make_fused_loss(cfg, loss_module), optimizer, target_updater), cfg)
 
     updates_per_batch = int(cfg.collector.frames_per_batch * cfg.optim.utd_ratio)
     batch_metrics, loss_meter, timer = BatchMetrics(least), LossMeter(), Throughput()
@@ -134,6 +152,7 @@ def main(cfg: DictConfig) -> None:
         counters.frames += batch.numel()
         counters.batches += 1
         batch_metrics.update(batch, random_actions)  # LEAST: also the batch's cuts and thresholds
+        snapshots.update(batch, counters.frames)
         replay_buffer.extend(batch.reshape(-1).exclude(*REPLAY_EXCLUDED_KEYS))
 
         trained = counters.frames >= cfg.collector.init_random_frames
@@ -150,7 +169,9 @@ def main(cfg: DictConfig) -> None:
         if counters.batches % cfg.logger.log_every == 0:
             metrics.update(batch_metrics.compute() | loss_meter.compute() | timer.compute())
         if next_eval is not None and counters.frames >= next_eval:
-            metrics.update(evaluate(eval_env, actor, cfg.logger.eval_episodes, cfg.env.max_episode_steps, cfg.env.name))
+            metrics.update(evaluate(eval_env, actor, cfg.logger.eval_episodes, cfg.env.max_episode_steps, cfg.env.name,
+                                    log_dir=cfg.logger.log_dir, frames=counters.frames))  # mazes: final (x, y)
+            metrics.update(critic_fau(loss_module, replay_buffer))  # train/critic_fau: the first critic's active units
             next_eval = next_multiple(counters.frames, cfg.logger.eval_every)
         log_metrics(logger, metrics, counters.frames, pbar)
         if checkpointer.due(counters.frames):

@@ -10,6 +10,7 @@ defaults:
 
 seed: 0                          # seeds torch, numpy, random and the envs
 device: cpu                      # networks, losses and sampled batches (cpu, cuda, cuda:1, ...); envs step on the CPU
+num_threads: null                # torch CPU threads for this run; null: one per core (two runs side by side: 1 each)
 preset: sota                     # backbone settings: sota (TorchRL SOTA recipe), paper (Table tab.4) or droq
 resume: null                     # a run's log_dir (or a checkpoint file): continue from its latest checkpoint
 
@@ -34,6 +35,8 @@ optim:
   utd_ratio: 1.0                 # updates per collected frame (DroQ: 20)
   gamma: null                    # discount; null: the task's (0.99; 0.95 mazes, as in the paper)
   loss_function: l2              # critic loss: l2, l1 or smooth_l1
+  fused_loss: auto               # auto: the same losses with fused critic / actor forwards when the networks allow (false: TorchRL's loss module; true: fail if not fusable)
+  fused_adam: true               # PyTorch's fused Adam kernel (same update rule, one pass over the parameters)
   lr: 3.0e-4                     # learning rate of actor and critics
   alpha_lr: 3.0e-4               # learning rate of the entropy temperature
   weight_decay: 0.0              # Adam weight decay
@@ -66,6 +69,8 @@ logger:
   log_every: 10                  # batches between two training-metric logs
   eval_every: 25_000             # frames between two evaluations; 0: none
   eval_episodes: 5               # deterministic full episodes per evaluation
+  snapshot_frames: []            # frames at which <log_dir>/least_snapshot_<frame>.npz saves Q̂ and TD error of the last
+                                 # 100k collected transitions (the report's replay-buffer quadrants), e.g. [200000]
 
 checkpoint:
   every: 100_000                 # frames between two checkpoints (one is always written at the end); 0: only the end

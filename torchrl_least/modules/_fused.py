@@ -47,6 +47,9 @@ def fused_mlp_forward(
 ) -> Callable[[TensorDictBase, TensorDictBase], Tensor] | None:
     """A function ``(inputs, params) -> (num_nets, *batch, out)`` equal to ``module`` under each params slice.
 
+    With ``per_net=True`` the inputs carry a leading network dimension and slice ``i`` goes
+    through network ``i``.
+
     ``params`` are stacked along a leading dimension (or unstacked for one network); ``prefix``
     is where ``module``'s parameters sit in them (``()`` when ``params`` are its own).
     Returns ``None`` when ``module`` is not a ``TensorDictModule`` over a plain MLP with
@@ -72,15 +75,20 @@ def _chain_forward(network: nn.Module, prefix: tuple[str, ...], in_keys: list):
         return None
     first_weight = (*layers[0][0], "weight")
 
-    def forward(inputs: TensorDictBase, params: TensorDictBase) -> Tensor:
+    def forward(inputs: TensorDictBase, params: TensorDictBase, per_net: bool = False) -> Tensor:
         # The env's inverse transforms may hand back a float64 action: compute in the weights' dtype.
         dtype = params[first_weight].dtype
         x = torch.cat([inputs[key].to(dtype) for key in in_keys], dim=-1)
-        batch_shape = x.shape[:-1]
-        x = x.reshape(1, -1, x.shape[-1])
         stacked = params.batch_dims == 1
         num_nets = params.batch_size[0] if stacked else 1
-        x = x.expand(num_nets, -1, -1)
+        if per_net:  # inputs already stacked per network: input i goes through network i
+            if x.shape[0] != num_nets:
+                raise ValueError(f"per_net inputs have {x.shape[0]} stacks for {num_nets} networks")
+            batch_shape = x.shape[1:-1]
+            x = x.reshape(num_nets, -1, x.shape[-1])
+        else:
+            batch_shape = x.shape[:-1]
+            x = x.reshape(1, -1, x.shape[-1]).expand(num_nets, -1, -1)
         for key, layer in layers:
             if isinstance(layer, nn.Linear):
                 weight, bias = params[(*key, "weight")], params.get((*key, "bias"))

@@ -16,6 +16,7 @@ from torchrl_least.training.builders import (
     make_critic,
     make_env,
     make_eval_env,
+    make_fused_loss,
     make_least,
     make_logger,
     make_noise,
@@ -24,6 +25,7 @@ from torchrl_least.training.builders import (
     maybe_compile,
     prepare_run_dir,
     seed_everything,
+    set_num_threads,
 )
 from torchrl_least.training.checkpoint import (
     CHECKPOINT_DIR,
@@ -83,6 +85,7 @@ __all__ = [
     "log_metrics",
     "logger_state",
     "make_adam",
+    "make_fused_loss",
     "make_base_env",
     "make_collector",
     "make_critic",
@@ -99,6 +102,7 @@ __all__ = [
     "resolve_config",
     "save_checkpoint",
     "seed_everything",
+    "set_num_threads",
     "start_run",
     "truncate_csv_scalars",
     "validate_config",

@@ -8,6 +8,7 @@ update step) stay in the recipes.
 from __future__ import annotations
 
 import functools
+import logging
 import os
 import random
 from collections.abc import Callable
@@ -48,6 +49,7 @@ __all__ = [
     "close_logger",
     "env_seed",
     "make_adam",
+    "make_fused_loss",
     "make_base_env",
     "make_collector",
     "make_critic",
@@ -61,7 +63,10 @@ __all__ = [
     "maybe_compile",
     "prepare_run_dir",
     "seed_everything",
+    "set_num_threads",
 ]
+
+log = logging.getLogger("torchrl_least.training")
 
 EVAL_SEED_TAG = 0x5EED_E7A1
 """Mixed into the evaluation env's seed, which must differ from every training env's."""
@@ -81,6 +86,16 @@ costs) the same with and without LEAST.
 
 
 # -- seeding ------------------------------------------------------------------------------------
+def set_num_threads(num_threads: int | None) -> None:
+    """Caps torch's intra-op CPU threads (``num_threads``); ``None`` keeps torch's default (one per core).
+
+    Two runs side by side on a small machine go faster with one thread each than with
+    oversubscribed cores (``benchmarks/throughput.py --parallel`` measures it).
+    """
+    if num_threads is not None:
+        torch.set_num_threads(int(num_threads))
+
+
 def seed_everything(seed: int) -> None:
     """Seeds torch (CPU and CUDA), NumPy and Python's ``random`` from ``seed``."""
     torch.manual_seed(seed)
@@ -224,10 +239,39 @@ def make_tanh_normal_actor(cfg: DictConfig, obs_dim: int, action_spec: TensorSpe
 
 
 def make_adam(params, lr: float, cfg: DictConfig) -> torch.optim.Adam:
-    """Adam on ``params`` (a parameter TensorDict or an iterable) with ``cfg.optim``'s eps and decay."""
+    """Adam on ``params`` (a parameter TensorDict or an iterable) with ``cfg.optim``'s eps and decay.
+
+    ``optim.fused_adam`` picks PyTorch's fused kernel (one pass over all parameters, on CPU and
+    CUDA): the same update rule as the default, at ~2× less time per step on the recipes' networks.
+    """
     if hasattr(params, "flatten_keys"):
         params = list(params.flatten_keys().values())
-    return torch.optim.Adam(params, lr=lr, weight_decay=cfg.optim.weight_decay, eps=cfg.optim.adam_eps)
+    return torch.optim.Adam(
+        params, lr=lr, weight_decay=cfg.optim.weight_decay, eps=cfg.optim.adam_eps,
+        fused=bool(cfg.optim.get("fused_adam", False)) or None,
+    )
+
+
+def make_fused_loss(cfg: DictConfig, loss_module: LossModule):
+    """What the update step calls: ``loss_module`` itself, or its fused view (``optim.fused_loss``).
+
+    ``auto`` fuses when the networks allow it (the recipes' MLPs: not DroQ's dropout and layer
+    norm) and logs which path runs; ``true`` raises if they do not; ``false`` keeps TorchRL's loss.
+    Both paths compute the same losses (:mod:`torchrl_least.training.fused_losses`).
+    """
+    from torchrl_least.training.fused_losses import fusable, fuse_loss
+
+    mode = cfg.optim.get("fused_loss", False)
+    if mode is False:
+        return loss_module
+    reason = fusable(loss_module)
+    if reason is None:
+        log.info("update step: fused %s", type(loss_module).__name__)
+        return fuse_loss(loss_module)
+    if mode is True:
+        raise ValueError(f"optim.fused_loss=true, but {type(loss_module).__name__} cannot be fused: {reason}")
+    log.info("update step: TorchRL's %s (not fused: %s)", type(loss_module).__name__, reason)
+    return loss_module
 
 
 # -- LEAST --------------------------------------------------------------------------------------

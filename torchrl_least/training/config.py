@@ -145,6 +145,8 @@ def _fill_task_defaults(cfg: DictConfig, algorithm: str) -> None:
     if cfg.logger.exp_name is None:
         mode = "least" if least.enabled else "vanilla"
         cfg.logger.exp_name = f"{algorithm}_{cfg.env.name}_{mode}_seed{cfg.seed}"
+    if "snapshot_frames" not in cfg.logger:  # a config saved before the key existed (resume)
+        cfg.logger.snapshot_frames = []
     if cfg.logger.log_dir is None:
         cfg.logger.log_dir = _hydra_output_dir() or os.path.join("outputs", cfg.logger.exp_name)
     cfg.logger.log_dir = os.path.abspath(os.path.expanduser(cfg.logger.log_dir))
@@ -173,6 +175,18 @@ def _number(cfg: DictConfig, key: str, low: float, high: float = math.inf, low_o
         bounds = f"{'(' if low_open else '['}{low}, {high}]"
         raise ValueError(f"{key} must be a number in {bounds}, got {value!r}")
     return float(value)
+
+
+def _frames_list(cfg: DictConfig, key: str, total: int | None = None) -> list[int]:
+    """A list of frames (non-negative ints, at most ``total``): ``logger.snapshot_frames``."""
+    value = OmegaConf.select(cfg, key)
+    items = list(value) if OmegaConf.is_list(value) or isinstance(value, (list, tuple)) else None
+    if items is None or not all(_is_int(item) and item >= 0 for item in items):
+        shown = OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
+        raise ValueError(f"{key} must be a list of non-negative ints (frames), got {shown!r}")
+    if total is not None and any(item > total for item in items):
+        raise ValueError(f"{key}={items} has frames beyond collector.total_frames={total}: they would never be reached")
+    return items
 
 
 def _choice(cfg: DictConfig, key: str, choices: Sequence) -> Any:
@@ -256,6 +270,12 @@ def validate_config(cfg: DictConfig, algorithm: str) -> None:
     _number(cfg, "optim.adam_eps", 0.0, low_open=True)
     _number(cfg, "optim.target_update_polyak", 0.0, 1.0)
     _choice(cfg, "optim.loss_function", ("l1", "l2", "smooth_l1"))
+    if "fused_loss" in cfg.optim:
+        _choice(cfg, "optim.fused_loss", ("auto", True, False))
+    if "fused_adam" in cfg.optim:
+        _choice(cfg, "optim.fused_adam", (True, False))
+    if cfg.get("num_threads") is not None:
+        _int(cfg, "num_threads", 1)
     if algorithm == "td3":
         _int(cfg, "optim.policy_update_delay", 1)
         _number(cfg, "optim.policy_noise", 0.0)
@@ -294,6 +314,7 @@ def validate_config(cfg: DictConfig, algorithm: str) -> None:
     _int(cfg, "logger.log_every", 1)
     _int(cfg, "logger.eval_every", 0)
     _int(cfg, "logger.eval_episodes", 1)
+    _frames_list(cfg, "logger.snapshot_frames", total)
     _int(cfg, "checkpoint.every", 0)
     _int(cfg, "checkpoint.keep", 1)
     if cfg.compile.cudagraphs and device.type != "cuda":

@@ -1,0 +1,173 @@
+"""The fused update path computes what TorchRL's losses compute.
+
+Each recipe's own ``make_loss_module`` and ``make_update`` build two identical agents; one
+updates through TorchRL's loss module, the other through its fused view, on the same batches
+from the same RNG state. Losses and every parameter (online, target, log α) must agree after a
+few updates, to float rounding.
+"""
+
+from __future__ import annotations
+
+import copy
+import importlib.util
+import sys
+from pathlib import Path
+
+import hydra
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded
+
+from torchrl_least.training import (
+    make_adam,
+    make_critic,
+    make_fused_loss,
+    make_tanh_normal_actor,
+    resolve_config,
+)
+from torchrl_least.training.fused_losses import FusedREDQLoss, FusedSACLoss, FusedTD3Loss, fusable, fuse_loss
+
+ROOT = Path(__file__).resolve().parents[1]
+OBS_DIM, ACTION_DIM, BATCH = 7, 3, 64
+NUM_UPDATES = 4
+
+
+def _recipe(name: str):
+    spec = importlib.util.spec_from_file_location(f"recipe_{name}", ROOT / "recipes" / f"{name}_least.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def _cfg(algorithm: str, *overrides: str):
+    with hydra.initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base=None):
+        cfg = hydra.compose(algorithm, overrides=["network.hidden_sizes=[32,32]", "logger.backend=none", *overrides])
+    return resolve_config(cfg, algorithm, overrides=[])
+
+
+def _batches(seed: int = 0) -> list[TensorDict]:
+    generator = torch.Generator().manual_seed(seed)
+    out = []
+    for _ in range(NUM_UPDATES):
+        out.append(TensorDict({
+            "observation": torch.randn(BATCH, OBS_DIM, generator=generator),
+            "action": torch.rand(BATCH, ACTION_DIM, generator=generator) * 2 - 1,
+            "next": {
+                "observation": torch.randn(BATCH, OBS_DIM, generator=generator),
+                "reward": torch.randn(BATCH, 1, generator=generator),
+                "terminated": torch.rand(BATCH, 1, generator=generator) < 0.2,
+                "done": torch.rand(BATCH, 1, generator=generator) < 0.3,
+            },
+        }, [BATCH]))
+    return out
+
+
+SPEC = Bounded(-torch.ones(ACTION_DIM), torch.ones(ACTION_DIM), (ACTION_DIM,))
+
+
+def _build(algorithm: str, cfg):
+    recipe = _recipe(algorithm)
+    cpu = torch.device("cpu")
+    if algorithm == "td3":
+        actor = recipe.make_td3_actor(cfg, OBS_DIM, SPEC, cpu)
+    else:
+        actor = make_tanh_normal_actor(cfg, OBS_DIM, SPEC, cpu)
+    loss_module, target_updater = recipe.make_loss_module(cfg, actor, make_critic(cfg, OBS_DIM, ACTION_DIM, cpu), SPEC)
+    return recipe, loss_module, target_updater
+
+
+def _optimizers(algorithm, loss_module, cfg):
+    from torchrl.objectives import group_optimizers
+
+    if algorithm == "td3":
+        return (make_adam(loss_module.qvalue_network_params, 3e-4, cfg),
+                make_adam(loss_module.actor_network_params, 3e-4, cfg))
+    return (group_optimizers(
+        make_adam(loss_module.actor_network_params, 3e-4, cfg),
+        make_adam(loss_module.qvalue_network_params, 3e-4, cfg),
+        torch.optim.Adam([loss_module.log_alpha], lr=3e-4),
+    ),)
+
+
+def _train(algorithm, recipe, loss, loss_module, target_updater, optimizers, batches):
+    update = recipe.make_update(loss, *optimizers, target_updater)
+    torch.manual_seed(1234)
+    losses = []
+    for index, batch in enumerate(batches):
+        out = update(batch.clone(), index % 2 == 1) if algorithm == "td3" else update(batch.clone())
+        losses.append(out)
+    return losses
+
+
+@pytest.mark.parametrize("fused_adam", [False, True])
+@pytest.mark.parametrize("algorithm", ["td3", "sac", "redq"])
+def test_fused_updates_match_torchrl_losses(algorithm, fused_adam):
+    cfg = _cfg(algorithm, f"optim.fused_adam={str(fused_adam).lower()}")
+    torch.manual_seed(0)
+    recipe, plain_module, plain_target = _build(algorithm, cfg)
+    fused_module = copy.deepcopy(plain_module)
+    initial_state = copy.deepcopy(plain_module.state_dict())
+    fused_target = type(plain_target)(fused_module, eps=plain_target.eps)
+    batches = _batches()
+
+    fused = make_fused_loss(cfg, fused_module)
+    assert isinstance(fused, {"td3": FusedTD3Loss, "sac": FusedSACLoss, "redq": FusedREDQLoss}[algorithm])
+    plain_losses = _train(algorithm, recipe, plain_module, plain_module, plain_target,
+                          _optimizers(algorithm, plain_module, cfg), batches)
+    fused_losses = _train(algorithm, recipe, fused, fused_module, fused_target,
+                          _optimizers(algorithm, fused_module, cfg), batches)
+
+    for plain, fast in zip(plain_losses, fused_losses):
+        assert set(plain.keys()) == set(fast.keys())
+        for key in plain.keys():
+            torch.testing.assert_close(fast[key], plain[key], rtol=1e-5, atol=1e-6, msg=key)
+    plain_state, fused_state = plain_module.state_dict(), fused_module.state_dict()
+    assert plain_state.keys() == fused_state.keys()
+    for key, value in plain_state.items():
+        torch.testing.assert_close(fused_state[key], value, rtol=1e-5, atol=1e-6, msg=key)
+    # the updates did train: every online weight moved away from where it started
+    for key, value in plain_module.state_dict().items():
+        if key.startswith(("qvalue_network_params", "actor_network_params")) and key.endswith(("weight", "bias")):
+            assert not torch.equal(value, initial_state[key]), key
+
+
+def test_fused_path_is_the_recipe_default():
+    for algorithm in ("td3", "sac", "redq"):
+        cfg = _cfg(algorithm)
+        assert cfg.optim.fused_loss == "auto" and cfg.optim.fused_adam is True
+        _, loss_module, _ = _build(algorithm, cfg)
+        assert make_fused_loss(cfg, loss_module) is not loss_module
+
+
+def test_droq_critics_are_not_fused_and_say_why():
+    cfg = _cfg("sac")
+    actor = make_tanh_normal_actor(cfg, OBS_DIM, SPEC, torch.device("cpu"))
+    critic = make_critic(cfg, OBS_DIM, ACTION_DIM, torch.device("cpu"), dropout=0.01, layer_norm=True)
+    _, loss_module, _ = _build("sac", cfg)
+    droq = _recipe("sac").make_loss_module(cfg, actor, critic, SPEC)[0]
+    assert "dropout" in fusable(droq)
+    assert make_fused_loss(cfg, droq) is droq  # auto: TorchRL's loss, logged
+    with pytest.raises(ValueError, match="optim.fused_loss=true.*cannot be fused"):
+        make_fused_loss(_cfg("sac", "optim.fused_loss=true"), droq)
+    assert make_fused_loss(_cfg("sac", "optim.fused_loss=false"), loss_module) is loss_module
+
+
+def test_fuse_loss_rejects_other_losses():
+    from torchrl.objectives import DDPGLoss
+
+    sys.path.insert(0, str(ROOT / "tests"))
+    from factories import make_ddpg_loss
+
+    loss = make_ddpg_loss(OBS_DIM, ACTION_DIM)
+    assert isinstance(loss, DDPGLoss)
+    with pytest.raises(ValueError, match="no fused version of DDPGLoss"):
+        fuse_loss(loss)
+
+
+def test_bad_fused_loss_setting_is_named():
+    with pytest.raises(ValueError, match="optim.fused_loss"):
+        _cfg("td3", "optim.fused_loss=sometimes")
+    with pytest.raises(ValueError, match="num_threads"):
+        _cfg("td3", "num_threads=0")
