@@ -36,8 +36,10 @@ from torchrl_least.training import (
     BatchMetrics,
     LossMeter,
     Throughput,
+    critic_fau,
     finish_run,
     log_metrics,
+    make_replay_snapshot,
     next_multiple,
     seed_everything,
     start_run,
@@ -80,6 +82,8 @@ def main(cfg: DictConfig) -> None:
     }
     checkpointer, counters, logger = start_run(cfg, ALGORITHM, parts, replay_buffer)
     collector = make_collector(cfg, train_env, policy, frames_done=counters.frames)
+    # LEAST: Q̂ and TD error of the last collected transitions, saved at logger.snapshot_frames (vanilla too)
+    snapshots = make_replay_snapshot(cfg, least, agent.loss, counters.frames)
 
     seed_steps = steps(cfg, cfg.collector.init_random_frames)
     batch_metrics, loss_meter, timer = BatchMetrics(least), LossMeter(), Throughput()
@@ -93,6 +97,7 @@ def main(cfg: DictConfig) -> None:
         counters.frames += frames
         counters.batches += 1
         batch_metrics.update(batch, random_actions)  # LEAST: also the batch's cuts and thresholds
+        snapshots.update(batch, counters.frames)
         replay_buffer.extend(batch)  # keeps the newest frame, action, reward and ends: never LEAST's diagnostics
 
         # One update every `update_every` agent steps once the seed frames are collected, as DrQ-v2.
@@ -116,6 +121,7 @@ def main(cfg: DictConfig) -> None:
             metrics["train/stddev"] = schedule(agent_step)
         if next_eval is not None and counters.frames >= next_eval:
             metrics.update(evaluate(eval_env, agent.eval_actor, cfg.logger.eval_episodes, cfg.env.max_episode_steps))
+            metrics.update(critic_fau(agent.loss, replay_buffer))  # train/critic_fau: active units of Q1
             next_eval = next_multiple(counters.frames, cfg.logger.eval_every)
         log_metrics(logger, metrics, counters.frames, pbar)
         if checkpointer.due(counters.frames):

@@ -77,6 +77,8 @@ logger:
   log_every: 10                  # batches between two training-metric logs
   eval_every: 10_000             # env frames between two evaluations (DrQ-v2's); 0: none
   eval_episodes: 10              # deterministic full episodes per evaluation (DrQ-v2's)
+  snapshot_frames: []            # frames at which <log_dir>/least_snapshot_<frame>.npz saves Q̂ and TD error of the last
+                                 # 100k collected transitions (the report's replay-buffer quadrants), e.g. [200000]
 
 checkpoint:
   every: 100_000                 # env frames between two checkpoints (one is always written at the end); 0: only the end

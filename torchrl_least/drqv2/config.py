@@ -19,6 +19,7 @@ from torchrl_least.training.checkpoint import find_checkpoint, load_checkpoint
 from torchrl_least.training.config import (  # the same checks, so errors read alike in every recipe
     _choice,
     _device,
+    _frames_list,
     _hydra_output_dir,
     _int,
     _number,
@@ -86,6 +87,8 @@ def _fill_task_defaults(cfg: DictConfig) -> None:
     if cfg.logger.exp_name is None:
         mode = "least" if least.enabled else "vanilla"
         cfg.logger.exp_name = f"{ALGORITHM}_{cfg.env.name}_{mode}_seed{cfg.seed}"
+    if "snapshot_frames" not in cfg.logger:  # a config saved before the key existed (resume)
+        cfg.logger.snapshot_frames = []
     if cfg.logger.log_dir is None:
         cfg.logger.log_dir = _hydra_output_dir() or os.path.join("outputs", cfg.logger.exp_name)
     cfg.logger.log_dir = os.path.abspath(os.path.expanduser(cfg.logger.log_dir))
@@ -159,6 +162,7 @@ def validate_drq_config(cfg: DictConfig) -> None:
     _int(cfg, "logger.log_every", 1)
     _int(cfg, "logger.eval_every", 0)
     _int(cfg, "logger.eval_episodes", 1)
+    _frames_list(cfg, "logger.snapshot_frames", total)
     _int(cfg, "checkpoint.every", 0)
     _int(cfg, "checkpoint.keep", 1)
 

@@ -1,17 +1,29 @@
-"""What a recipe logs: per-batch training and LEAST metrics, and deterministic evaluation.
+"""What a recipe logs: per-batch training and LEAST metrics, deterministic evaluation, and diagnostics.
 
 :class:`BatchMetrics` accumulates tensors only (sums and counts, no ``.item()``, no boolean
 indexing), so the training loop never waits on the device; :meth:`BatchMetrics.compute` turns the
 window into numbers once every ``logger.log_every`` batches.
+
+The report (``python -m torchrl_least.report``) also reads what the diagnostics here write into
+the run folder: the critic's fraction of active units (:func:`critic_fau`, logged as
+``train/critic_fau`` at each evaluation), the mazes' final evaluation positions
+(:data:`EVAL_POSITIONS_FILE`, written by :func:`evaluate`) and the Q̂ / TD-error snapshots of the
+last collected transitions (:class:`ReplaySnapshot`).
 """
 
 from __future__ import annotations
 
+import csv
 import math
+import os
 import time
+from collections.abc import Sequence
+from pathlib import Path
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
+from torch import nn
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.record.loggers import Logger
@@ -19,7 +31,36 @@ from torchrl.record.loggers import Logger
 from torchrl_least import LEAST, LEAST_KEYS
 from torchrl_least.training.presets import env_preset
 
-__all__ = ["BatchMetrics", "LossMeter", "Throughput", "evaluate", "least_counters", "log_metrics", "next_multiple"]
+__all__ = [
+    "EVAL_POSITIONS_FILE",
+    "FAU_ACTIVATIONS",
+    "SNAPSHOT_CAPACITY",
+    "BatchMetrics",
+    "LossMeter",
+    "ReplaySnapshot",
+    "Throughput",
+    "append_eval_positions",
+    "critic_fau",
+    "evaluate",
+    "fraction_active_units",
+    "least_counters",
+    "log_metrics",
+    "make_replay_snapshot",
+    "next_multiple",
+    "snapshot_path",
+]
+
+EVAL_POSITIONS_FILE = "eval_positions.csv"
+"""``<log_dir>/`` file of the mazes' final evaluation positions: a ``frames,episode,x,y`` row per episode."""
+
+SNAPSHOT_CAPACITY = 100_000
+"""Transitions a :class:`ReplaySnapshot` keeps (at most the replay buffer's size)."""
+
+FAU_SAMPLES = 256
+"""Replay transitions :func:`critic_fau` runs the critic on."""
+
+FAU_ACTIVATIONS = (nn.ReLU, nn.LeakyReLU, nn.ELU)
+"""Activations whose output is positive exactly where the unit's input is: the units FAU counts."""
 
 
 class BatchMetrics:
@@ -218,11 +259,22 @@ def log_metrics(logger: Logger | None, metrics: dict[str, float], step: int, pba
 
 
 @torch.no_grad()
-def evaluate(env: EnvBase, actor, episodes: int, max_steps: int, env_name: str) -> dict[str, float]:
+def evaluate(
+    env: EnvBase,
+    actor,
+    episodes: int,
+    max_steps: int,
+    env_name: str,
+    log_dir: str | os.PathLike | None = None,
+    frames: int | None = None,
+) -> dict[str, float]:
     """Plays ``episodes`` full episodes with the deterministic actor; returns ``eval/...`` metrics.
 
     Each episode runs until done (termination or the env's time limit). On the mazes the
-    paper's normalized score (0-100) of the final position and the success rate are added.
+    paper's normalized score (0-100) of the final position, the success rate and the final
+    shortest-path distance to the goal (``eval/final_distance``, in cells) are added, and with
+    ``log_dir`` each episode's final ``(x, y)`` is appended to ``<log_dir>/eval_positions.csv``
+    (the report's final-position heatmaps).
 
     Args:
         env: the evaluation env (built fresh, without LEAST), unbatched.
@@ -230,9 +282,14 @@ def evaluate(env: EnvBase, actor, episodes: int, max_steps: int, env_name: str) 
         episodes: how many episodes to average.
         max_steps: rollout cap (the env's time limit).
         env_name: the task, to know whether it is a maze.
+        log_dir: the run folder to append the mazes' final positions to; ``None``: not saved.
+        frames: the training frames of this evaluation (the positions file's first column).
     """
+    if log_dir is not None and frames is None:
+        raise ValueError("frames must be given with log_dir: it is the positions file's first column")
     start = time.perf_counter()
-    returns, lengths, scores, successes = [], [], [], []
+    returns, lengths, finals = [], [], []
+    successes = []
     maze = env_preset(env_name)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(episodes):
@@ -240,17 +297,285 @@ def evaluate(env: EnvBase, actor, episodes: int, max_steps: int, env_name: str) 
             returns.append(rollout["next", "reward"].sum())
             lengths.append(rollout.shape[-1])
             if maze.kind == "pointmaze":
-                from torchrl_least.envs import POSITION_KEY, SUCCESS_KEY, maze_distance, normalized_score
+                from torchrl_least.envs import POSITION_KEY, SUCCESS_KEY
 
-                final = rollout["next", POSITION_KEY][-1]
-                scores.append(normalized_score(maze_distance(final, maze.env_id), maze.env_id))
+                finals.append(rollout["next", POSITION_KEY][-1].cpu())
                 successes.append(rollout["next", SUCCESS_KEY].any())
     metrics = {
         "eval/episode_return": float(torch.stack(returns).mean()),
         "eval/episode_length": sum(lengths) / len(lengths),
         "eval/time": time.perf_counter() - start,
     }
-    if scores:
-        metrics["eval/normalized_score"] = float(torch.stack(scores).float().mean())
+    if finals:
+        from torchrl_least.envs import maze_distance, normalized_score
+
+        positions = torch.stack(finals)
+        distances = maze_distance(positions, maze.env_id)
+        metrics["eval/normalized_score"] = float(normalized_score(distances, maze.env_id).mean())
         metrics["eval/success"] = float(torch.stack(successes).float().mean())
+        metrics["eval/final_distance"] = float(distances.mean())
+        if log_dir is not None:
+            append_eval_positions(Path(log_dir) / EVAL_POSITIONS_FILE, frames, positions)
     return metrics
+
+
+def append_eval_positions(path: str | os.PathLike, frames: int, positions) -> Path:
+    """Appends one evaluation's final positions to ``path`` as ``frames,episode,x,y`` rows.
+
+    Rows already there at ``frames`` or later are dropped first: they were written by a run
+    killed after its last checkpoint, whose evaluations the resumed run plays again.
+
+    Args:
+        path: the CSV file (created with a header if missing).
+        frames: the training frames of the evaluation.
+        positions: ``(episodes, 2)`` final ``(x, y)`` (tensor or array).
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    if positions.ndim != 2 or positions.shape[1] != 2:
+        raise ValueError(f"positions must have shape (episodes, 2), got {positions.shape}")
+    path = Path(path)
+    header = ["frames", "episode", "x", "y"]
+    rows = []
+    if path.exists():
+        with open(path, newline="") as file:
+            rows = [row for row in csv.reader(file) if row and row[0] != header[0] and int(row[0]) < frames]
+    rows += [[str(frames), str(episode), repr(float(x)), repr(float(y))] for episode, (x, y) in enumerate(positions)]
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(header)
+        writer.writerows(rows)
+    os.replace(tmp, path)
+    return path
+
+
+# -- critic diagnostics -------------------------------------------------------------------------
+@torch.no_grad()
+def fraction_active_units(
+    module: nn.Module,
+    inputs,
+    *,
+    scope: nn.Module | None = None,
+    activation_types: tuple[type[nn.Module], ...] = (nn.ReLU,),
+) -> float:
+    """The fraction of active units (FAU): hidden units with a positive activation, pooled.
+
+    Why: the paper (Appendix "Measurement", after Ma et al., 2023) tracks a network's plasticity
+    by ψ = Σₙ 1(aₙ(x) > 0) / N; a falling FAU means units that no longer respond to any input.
+    One forward of ``module`` on ``inputs`` with a forward hook on every ``activation_types``
+    module inside ``scope``; the count is pooled over the batch and all those layers.
+
+    Args:
+        module: the network to run.
+        inputs: its input: a tensordict (a TensorDict module), a tensor, or a tuple of tensors.
+        scope: the sub-module whose activations are counted (default: ``module``), e.g. one
+            head of a twin critic.
+        activation_types: the activation modules whose outputs are the units.
+
+    Returns:
+        A float in ``[0, 1]``.
+
+    Examples:
+        >>> net = nn.Sequential(nn.Linear(1, 2), nn.ReLU(), nn.Linear(2, 1))
+        >>> with torch.no_grad():
+        ...     _ = net[0].weight.copy_(torch.tensor([[1.0], [-1.0]])), net[0].bias.zero_()
+        >>> fraction_active_units(net, torch.tensor([[1.0], [2.0]]))  # unit 1 on, unit 2 off
+        0.5
+    """
+    scope = module if scope is None else scope
+    layers = [layer for layer in scope.modules() if isinstance(layer, activation_types)]
+    if not layers:
+        names = [cls.__name__ for cls in activation_types]
+        raise ValueError(f"scope has no activation module of type {names}: FAU counts their outputs")
+    counts: list[tuple[torch.Tensor, int]] = []
+
+    def count(_module, _inputs, output):
+        counts.append(((output > 0).sum(), output.numel()))
+
+    handles = [layer.register_forward_hook(count) for layer in layers]
+    try:
+        module(*inputs) if isinstance(inputs, tuple) else module(inputs)
+    finally:
+        for handle in handles:
+            handle.remove()
+    total = sum(numel for _, numel in counts)
+    if total == 0:
+        raise ValueError("module ran none of the activation modules in scope on these inputs")
+    return float(torch.stack([active for active, _ in counts]).sum()) / total
+
+
+@torch.no_grad()
+def critic_fau(loss_module, replay_buffer, max_samples: int = FAU_SAMPLES) -> dict[str, float]:
+    """``{"train/critic_fau": ψ}``: the FAU of the first critic of ``loss_module`` on replay transitions.
+
+    The first critic of the ensemble runs with its live parameters in eval mode (no dropout)
+    on up to ``max_samples`` transitions of a replay sample drawn with a forked RNG, so the
+    training's random stream is the same with and without this diagnostic. Its units are the
+    outputs of its ReLU-like activations (:data:`FAU_ACTIVATIONS`, positive = active); a critic
+    with none (``network.activation=tanh``) gives ``{}``. DrQ-v2 (a loss with an ``encoder``):
+    the pixels are encoded first (no augmentation) and the units are those of Q1, the first of
+    its twin heads.
+
+    Args:
+        loss_module: a TorchRL TD3 / SAC / REDQ loss or the DrQ-v2 loss.
+        replay_buffer: anything with a ``sample()`` returning a batch of transitions.
+        max_samples: the batch is cut to this many transitions.
+    """
+    critic = loss_module.qvalue_network
+    scope = getattr(getattr(critic, "module", None), "q1", critic)  # DrQ-v2's twin critic: Q1 only
+    if not any(isinstance(layer, FAU_ACTIVATIONS) for layer in scope.modules()):
+        return {}
+    params = loss_module.qvalue_network_params
+    if params.batch_dims:
+        params = params[0]  # the ensemble's parameters are stacked along a first dimension
+    with torch.random.fork_rng(devices=[]):
+        batch = replay_buffer.sample()
+    batch = batch.reshape(-1)[:max_samples].to(params.device)
+    encoder = getattr(loss_module, "encoder", None)
+    if encoder is not None:
+        batch = encoder(batch)
+    training = critic.training
+    critic.eval()
+    try:
+        with params.to_module(critic):
+            fau = fraction_active_units(
+                critic, batch.select(*critic.in_keys), scope=scope, activation_types=FAU_ACTIVATIONS
+            )
+    finally:
+        critic.train(training)
+    return {"train/critic_fau": fau}
+
+
+def snapshot_path(log_dir: str | os.PathLike, frames: int) -> Path:
+    """``<log_dir>/least_snapshot_<frames>.npz``, the file :class:`ReplaySnapshot` writes at ``frames``."""
+    return Path(log_dir) / f"least_snapshot_{int(frames)}.npz"
+
+
+class ReplaySnapshot:
+    """The LEAST Q̂ and TD error of the last collected transitions, saved at chosen frames.
+
+    Why: the paper's replay-buffer figure splits what the buffer holds into quadrants of Q̂ and
+    TD error (at 2×10⁵ steps). The replay buffer does not store LEAST's diagnostics, so this
+    keeps, in a CPU ring, the ``("next", "least", "q")`` and ``("next", "least", "td_error")`` of
+    the last ``capacity`` collected transitions, and at each frame of ``frames`` writes
+    ``<log_dir>/least_snapshot_<frame>.npz`` (arrays ``q``, ``td_error`` oldest first, and
+    ``frames``, the frames actually collected). Interpretation: the diagnostics of the last N
+    collected transitions, i.e. what a buffer of N transitions holds, each computed with the
+    critic at collection time (not re-evaluated with the critic of the snapshot's frame).
+
+    A vanilla run has no LEAST transform: ``value_hook`` (a
+    :class:`~torchrl_least.LEASTValueHook` on the loss) computes the same two numbers on each
+    collected batch, with the critic the batch was collected with. Only batches collected while
+    a snapshot is still to come are kept. A resumed run starts with an empty ring (a snapshot
+    soon after the resume holds fewer transitions) and skips the frames it has passed.
+
+    Args:
+        log_dir: the run folder.
+        frames: the frames to save a snapshot at (the first batch reaching each).
+        capacity: transitions kept.
+        value_hook: computes ``("least", "q")`` / ``("least", "td_error")`` on a batch that
+            lacks them (vanilla runs); ``None`` requires them in the batch.
+        frames_done: the run's frames so far (a resumed run): earlier frames are skipped.
+    """
+
+    def __init__(
+        self,
+        log_dir: str | os.PathLike,
+        frames: Sequence[int],
+        capacity: int = SNAPSHOT_CAPACITY,
+        value_hook=None,
+        frames_done: int = 0,
+    ) -> None:
+        if capacity < 1:
+            raise ValueError(f"capacity must be an int >= 1, got {capacity!r}")
+        if any(int(frame) < 0 for frame in frames):
+            raise ValueError(f"frames must be non-negative ints, got {list(frames)!r}")
+        self.log_dir = Path(log_dir)
+        self.value_hook = value_hook
+        self.pending = sorted({int(frame) for frame in frames if int(frame) >= frames_done})
+        self.pending = [frame for frame in self.pending if not snapshot_path(log_dir, frame).exists()]
+        self._values = np.full((2, capacity), np.nan, dtype=np.float32)
+        self._next = 0
+        self._size = 0
+
+    @property
+    def capacity(self) -> int:
+        return self._values.shape[1]
+
+    def __len__(self) -> int:
+        return self._size
+
+    def _diagnostics(self, batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        next_td = batch["next"]
+        if LEAST_KEYS.q in next_td.keys(include_nested=True):
+            return next_td[LEAST_KEYS.q], next_td[LEAST_KEYS.td_error]
+        if self.value_hook is None:
+            raise KeyError(
+                f"the batch has no ('next', *{LEAST_KEYS.q}) (a run without LEAST): pass a value_hook to compute it"
+            )
+        transitions = self.value_hook(batch.reshape(-1).select(*self.value_hook.in_keys))
+        return transitions[LEAST_KEYS.q], transitions[LEAST_KEYS.td_error]
+
+    def _push(self, values: np.ndarray) -> None:
+        capacity = self.capacity
+        values = values[:, -capacity:]
+        count = values.shape[1]
+        index = (self._next + np.arange(count)) % capacity
+        self._values[:, index] = values
+        self._next = (self._next + count) % capacity
+        self._size = min(self._size + count, capacity)
+
+    def ordered(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(q, td_error)`` of the kept transitions, oldest first."""
+        start = (self._next - self._size) % self.capacity
+        index = (start + np.arange(self._size)) % self.capacity
+        return self._values[0, index], self._values[1, index]
+
+    def update(self, batch: TensorDictBase, frames: int) -> Path | None:
+        """Keeps one collected batch; writes the snapshots due at ``frames``; returns the last written."""
+        if not self.pending:
+            return None
+        q, td_error = self._diagnostics(batch)
+        values = torch.stack([q.reshape(-1), td_error.reshape(-1)]).float().cpu().numpy()
+        self._push(values)
+        written = None
+        while self.pending and frames >= self.pending[0]:
+            written = self._save(self.pending.pop(0), frames)
+        return written
+
+    def _save(self, requested: int, frames: int) -> Path:
+        q, td_error = self.ordered()
+        path = snapshot_path(self.log_dir, requested)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")
+        with open(tmp, "wb") as file:
+            np.savez(file, q=q, td_error=td_error, frames=np.int64(frames), requested_frames=np.int64(requested))
+        os.replace(tmp, path)
+        return path
+
+
+def make_replay_snapshot(cfg, least: LEAST | None, loss_module, frames_done: int = 0) -> ReplaySnapshot:
+    """The run's :class:`ReplaySnapshot` for ``cfg.logger.snapshot_frames`` (nothing pending if empty).
+
+    With LEAST the batches carry Q̂ and G; without it (vanilla) a value hook on ``loss_module``
+    computes them, built only when a snapshot is asked for.
+    """
+    frames = list(cfg.logger.get("snapshot_frames") or [])
+    hook = None
+    if least is None and frames:
+        hook = _value_hook(loss_module, cfg.least.get("q_reduction", "min"))
+    capacity = min(SNAPSHOT_CAPACITY, int(cfg.replay_buffer.size))
+    return ReplaySnapshot(cfg.logger.log_dir, frames, capacity=capacity, value_hook=hook, frames_done=frames_done)
+
+
+def _value_hook(loss_module, reduction: str):
+    """LEAST's value hook on a recipe's loss: TorchRL's TD3 / SAC / REDQ losses, or DrQ-v2's."""
+    from torchrl_least.drqv2.loss import DrQv2Loss
+
+    if isinstance(loss_module, DrQv2Loss):
+        from torchrl_least.drqv2.hook import make_drqv2_value_hook
+
+        return make_drqv2_value_hook(loss_module)
+    from torchrl_least import LEASTValueHook
+
+    return LEASTValueHook.from_loss(loss_module, reduction=reduction)
