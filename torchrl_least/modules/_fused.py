@@ -74,12 +74,36 @@ def _chain_forward(network: nn.Module, prefix: tuple[str, ...], in_keys: list):
     if not layers or not isinstance(layers[0][1], nn.Linear):
         return None
     first_weight = (*layers[0][0], "weight")
+    # the activations' own forward: the same function without nn.Module's call machinery
+    steps = [(key, None) if isinstance(layer, nn.Linear) else (key, layer.forward) for key, layer in layers]
+    leaves_cache: dict[int, tuple[Tensor, list]] = {}
+
+    def leaves(params: TensorDictBase) -> list:
+        """``[(weight, bias) | activation]`` per layer, from ``params``.
+
+        The lookups are cached per params tensordict (they cost more than the arithmetic at
+        batch 1). Optimisers and target updates write in place, so cached tensors stay live;
+        a tensordict whose first weight is no longer the cached one is looked up again.
+        """
+        first = params[first_weight]
+        cached = leaves_cache.get(id(params))
+        if cached is not None and cached[0] is first:
+            return cached[1]
+        plan = [
+            (params[(*key, "weight")], params.get((*key, "bias"))) if activation is None else activation
+            for key, activation in steps
+        ]
+        if len(leaves_cache) >= 8:  # transient tensordicts (detached or stacked views) come and go
+            leaves_cache.clear()
+        leaves_cache[id(params)] = (first, plan)
+        return plan
 
     def forward(inputs: TensorDictBase, params: TensorDictBase, per_net: bool = False) -> Tensor:
-        # The env's inverse transforms may hand back a float64 action: compute in the weights' dtype.
-        dtype = params[first_weight].dtype
-        x = torch.cat([inputs[key].to(dtype) for key in in_keys], dim=-1)
+        plan = leaves(params)
         stacked = params.batch_dims == 1
+        # The env's inverse transforms may hand back a float64 action: compute in the weights' dtype.
+        dtype = plan[0][0].dtype
+        x = torch.cat([inputs[key].to(dtype) for key in in_keys], dim=-1)
         num_nets = params.batch_size[0] if stacked else 1
         if per_net:  # inputs already stacked per network: input i goes through network i
             if x.shape[0] != num_nets:
@@ -89,9 +113,9 @@ def _chain_forward(network: nn.Module, prefix: tuple[str, ...], in_keys: list):
         else:
             batch_shape = x.shape[:-1]
             x = x.reshape(1, -1, x.shape[-1]).expand(num_nets, -1, -1)
-        for key, layer in layers:
-            if isinstance(layer, nn.Linear):
-                weight, bias = params[(*key, "weight")], params.get((*key, "bias"))
+        for step in plan:
+            if type(step) is tuple:
+                weight, bias = step
                 if not stacked:
                     weight = weight.unsqueeze(0)
                     bias = None if bias is None else bias.unsqueeze(0)
@@ -99,7 +123,7 @@ def _chain_forward(network: nn.Module, prefix: tuple[str, ...], in_keys: list):
                     bias.unsqueeze(1), x, weight.transpose(-1, -2)
                 )
             else:
-                x = layer(x)
+                x = step(x)
         return x.reshape(num_nets, *batch_shape, x.shape[-1])
 
     return forward

@@ -116,7 +116,9 @@ class AdaptiveGaussianNoise(TensorDictModuleBase):
         mode = exploration_type()
         if mode is ExplorationType.RANDOM or mode is None:
             action = action + torch.randn_like(action) * sigma
-            action = self.spec.project(action) if not self.spec.is_in(action) else action
+            # what spec.project does to an action outside the box, without its per-call checks
+            space = self.spec.space
+            action = torch.clamp(action, space.low.to(action.device), space.high.to(action.device))
             tensordict.set(self.action_key, action)
             self.frames += batch_shape.numel()
         tensordict.set(self.sigma_key, sigma)

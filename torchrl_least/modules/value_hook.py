@@ -169,10 +169,12 @@ class LEASTValueHook(TensorDictModuleBase):
             # into float64; the critic computes in its own dtype
             transition = transition.copy().set(self.action_key, action.to(self._param_dtype))
         q = self._reduce(self._critic_values(transition, self._critic_params))
-        next_td = transition["next"].select(*self._actor.in_keys)
-        if self._fused_actor is not None:
-            next_td.set(self.action_key, self._fused_actor(next_td, self._actor_params)[0])
+        if self._fused_actor is not None and self._fused_critic is not None:
+            # plain dicts: the fused forwards only read their input keys
+            next_td = {key: transition[_next(key)] for key in self._actor.in_keys}
+            next_td[self.action_key] = self._fused_actor(next_td, self._actor_params)[0]
         else:
+            next_td = transition["next"].select(*self._actor.in_keys)
             with set_exploration_type(self.exploration_type):
                 if self._actor_params is None:
                     next_td = self._actor(next_td)
@@ -247,6 +249,10 @@ class LEASTValueHook(TensorDictModuleBase):
             f"{type(self).__name__}(num_critics={self.num_critics}, reduction={self.reduction!r}, "
             f"out_keys={self.out_keys})"
         )
+
+
+def _next(key: NestedKey) -> tuple:
+    return ("next", *key) if isinstance(key, tuple) else ("next", key)
 
 
 def _same_tensors(params: TensorDictBase, module: TensorDictModuleBase) -> bool:

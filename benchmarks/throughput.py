@@ -1,0 +1,265 @@
+"""Training-phase frames/s of our recipes (LEAST off and on) beside Stable-Baselines3, on one machine.
+
+One invocation runs, in fresh processes and alternating so that machine drift hits everyone
+alike: ``recipes/td3_least.py`` and ``recipes/sac_least.py`` with LEAST off and on, and
+Stable-Baselines3's TD3 and SAC at the same settings (HalfCheetah-v5, one env, UTD 1, batch 256,
+256-256 networks; SB3 runs from its own virtualenv, ``.venv-sb3``, built on first use). Each run
+plays ``--warmup-frames`` random actions, then ``--train-frames`` of training; the figure is the
+frames collected while training over the wall time of collection plus updates. The table gives
+the median over ``--repeats``, the ratio of each of ours to the fastest peer of the same algorithm,
+LEAST on / off, and each run's peak resident memory.
+
+``--multirun`` instead measures the experiment launcher's question: on this machine, do two
+seeds side by side with one thread each beat one seed at a time with every core?
+
+Examples::
+
+    python benchmarks/throughput.py                         # the table (builds .venv-sb3 first if needed)
+    python benchmarks/throughput.py --repeats 5 --algorithms td3
+    python benchmarks/throughput.py --with-redq             # adds our REDQ (LEAST off)
+    python benchmarks/throughput.py --multirun --algorithms sac
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPES = ROOT / "recipes"
+SB3_VENV = ROOT / ".venv-sb3"
+SB3_PYTHON = SB3_VENV / "bin" / "python"
+SB3_REQUIREMENTS = ["stable-baselines3", "gymnasium[mujoco]"]
+TORCH_PIN = "torch==2.13.0"  # the same torch as ours; a bare requirement may pull a multi-GB CUDA build
+EPISODE_LENGTH = 1000  # HalfCheetah's time limit
+
+
+@dataclass
+class Run:
+    """One benchmarked process: its training-phase frames/s and peak resident memory."""
+
+    fps: float
+    peak_rss_mib: float
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--algorithms", nargs="+", default=["td3", "sac"], choices=["td3", "sac"])
+    parser.add_argument("--repeats", type=int, default=3, help="runs per configuration (median)")
+    parser.add_argument("--warmup-frames", type=int, default=1000, help="random-action frames before training")
+    parser.add_argument("--train-frames", type=int, default=1000, help="measured training frames per run")
+    parser.add_argument("--frames-per-batch", type=int, default=200, help="our recipes' collector batch")
+    parser.add_argument("--env", default="HalfCheetah-v5")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch threads per run (all runs); default: torch's own (one per core)")
+    parser.add_argument("--no-sb3", action="store_true", help="skip Stable-Baselines3 (ours only)")
+    parser.add_argument("--with-redq", action="store_true", help="also our REDQ recipe, LEAST off")
+    parser.add_argument("--multirun", action="store_true",
+                        help="compare 2 runs × 1 thread side by side with 1 run × all threads")
+    parser.add_argument("--setup", action="store_true", help="only build the SB3 virtualenv")
+    args = parser.parse_args(argv)
+    if args.repeats < 1:
+        parser.error(f"--repeats must be >= 1, got {args.repeats}")
+    if args.train_frames < args.frames_per_batch or args.train_frames % args.frames_per_batch:
+        parser.error("--train-frames must be a positive multiple of --frames-per-batch")
+    if args.warmup_frames % args.frames_per_batch:
+        parser.error("--warmup-frames must be a multiple of --frames-per-batch")
+    return args
+
+
+def setup_sb3() -> None:
+    """Builds ``.venv-sb3`` (the pinned torch first, then SB3 and gymnasium's MuJoCo envs) if missing."""
+    if SB3_PYTHON.exists():
+        return
+    print(f"building {SB3_VENV.name} for Stable-Baselines3 (once)...", flush=True)
+    subprocess.run([sys.executable, "-m", "venv", str(SB3_VENV)], check=True)
+    pip = [str(SB3_PYTHON), "-m", "pip", "install", "-q"]
+    subprocess.run([*pip, TORCH_PIN], check=True)
+    subprocess.run([*pip, *SB3_REQUIREMENTS], check=True)
+
+
+def _environment(threads: int | None) -> dict[str, str]:
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    if threads is not None:
+        env["OMP_NUM_THREADS"] = str(threads)
+    return env
+
+
+def _spawn(command: list[str], cwd: Path, threads: int | None) -> subprocess.Popen:
+    return _Popen(command, cwd=cwd, env=_environment(threads), stdout=subprocess.PIPE,
+                  stderr=subprocess.PIPE, text=True)
+
+
+def _wait(proc: subprocess.Popen, name: str) -> tuple[str, float]:
+    """Waits for ``proc``; returns its stdout and peak RSS in MiB (``wait4``'s rusage is per child)."""
+    stdout, stderr = proc.communicate()
+    rusage = getattr(proc, "rusage", None)
+    if proc.returncode:
+        raise RuntimeError(f"{name} failed (exit {proc.returncode}):\n{stderr[-3000:]}")
+    peak = rusage.ru_maxrss / 1024 if rusage is not None else float("nan")
+    return stdout, peak
+
+
+class _Popen(subprocess.Popen):
+    """A ``Popen`` that keeps the child's own resource usage (peak RSS) from ``wait4``."""
+
+    def _try_wait(self, wait_flags):
+        try:
+            pid, status, self.rusage = os.wait4(self.pid, wait_flags)
+        except ChildProcessError:
+            pid, status = self.pid, 0
+        return pid, status
+
+
+def recipe_command(algorithm: str, least: bool, args: argparse.Namespace, log_dir: Path, seed: int = 0,
+                   threads: int | None = None) -> list[str]:
+    overrides = [
+        f"env.name={args.env}",
+        f"seed={seed}",
+        f"collector.total_frames={args.warmup_frames + args.train_frames}",
+        f"collector.init_random_frames={args.warmup_frames}",
+        f"collector.frames_per_batch={args.frames_per_batch}",
+        "optim.utd_ratio=1.0",
+        "optim.batch_size=256",
+        f"least.enabled={str(least).lower()}",
+        f"least.start_frames={args.warmup_frames}",
+        f"least.init_episodes={max(1, args.warmup_frames // EPISODE_LENGTH)}",
+        "logger.backend=csv",
+        f"logger.log_dir={log_dir}",
+        "logger.eval_every=0",
+        "logger.log_every=1000000",
+        "checkpoint.every=0",
+        f"hydra.run.dir={log_dir / 'hydra'}",
+    ]
+    if threads is not None:
+        overrides.append(f"num_threads={threads}")
+    return [sys.executable, str(RECIPES / f"{algorithm}_least.py"), *overrides]
+
+
+def _recipe_fps(log_dir: Path, name: str) -> float:
+    files = list(log_dir.glob("*/scalars/time/training_fps.csv"))
+    if not files:
+        raise RuntimeError(f"{name} logged no time/training_fps under {log_dir}")
+    with open(files[0]) as file:
+        return float(list(csv.reader(file))[-1][1])
+
+
+def run_recipe(algorithm: str, least: bool, args: argparse.Namespace, workdir: Path) -> Run:
+    log_dir = workdir / f"{algorithm}_{'on' if least else 'off'}_{time.monotonic_ns()}"
+    name = f"{algorithm} (LEAST {'on' if least else 'off'})"
+    proc = _spawn(recipe_command(algorithm, least, args, log_dir, threads=args.threads), workdir, args.threads)
+    _, peak = _wait(proc, name)
+    return Run(_recipe_fps(log_dir, name), peak)
+
+
+def run_sb3(algorithm: str, args: argparse.Namespace, workdir: Path) -> Run:
+    command = [str(SB3_PYTHON), str(ROOT / "benchmarks" / "sb3_worker.py"), "--algorithm", algorithm,
+               "--env", args.env, "--warmup-frames", str(args.warmup_frames), "--train-frames", str(args.train_frames)]
+    proc = _spawn(command, workdir, args.threads)
+    stdout, peak = _wait(proc, f"SB3 {algorithm}")
+    return Run(json.loads(stdout.strip().splitlines()[-1])["training_fps"], peak)
+
+
+def machine() -> str:
+    import torch
+
+    return (f"{platform.machine()} {os.cpu_count()} cores, {platform.python_implementation()} "
+            f"{platform.python_version()}, torch {torch.__version__}, {time.strftime('%Y-%m-%d')}")
+
+
+def table(args: argparse.Namespace) -> None:
+    configs = []
+    for algorithm in args.algorithms:
+        configs += [("ours", algorithm, False), ("ours", algorithm, True)]
+        if not args.no_sb3:
+            configs.append(("sb3", algorithm, False))
+    if args.with_redq:
+        configs.append(("ours", "redq", False))
+    results: dict[tuple, list[Run]] = {}
+    with tempfile.TemporaryDirectory(prefix="throughput_") as tmp:
+        for repeat in range(args.repeats):
+            # reverse the order every other repeat: a drift in machine load then hits all alike
+            for config in configs if repeat % 2 == 0 else configs[::-1]:
+                who, algorithm, least = config
+                run = run_sb3(algorithm, args, Path(tmp)) if who == "sb3" else run_recipe(algorithm, least, args, Path(tmp))
+                results.setdefault(config, []).append(run)
+                label = f"SB3 {algorithm}" if who == "sb3" else f"ours {algorithm} LEAST {'on' if least else 'off'}"
+                print(f"  repeat {repeat + 1}/{args.repeats} {label:22s} {run.fps:7.1f} frames/s  "
+                      f"peak RSS {run.peak_rss_mib:6.0f} MiB", flush=True)
+
+    threads = args.threads if args.threads is not None else "torch default"
+    print(f"\n{machine()}; {args.env}, UTD 1, batch 256, 256-256, one env, {args.warmup_frames} warm-up + "
+          f"{args.train_frames} training frames per run, threads: {threads}, median of {args.repeats}\n")
+    print("| run | frames/s (median) | × fastest peer | LEAST on / off | peak RSS (MiB) | runs |")
+    print("|---|---|---|---|---|---|")
+    for config, runs in results.items():
+        who, algorithm, least = config
+        fps = statistics.median(run.fps for run in runs)
+        peer = results.get(("sb3", algorithm, False))
+        peer_ratio = f"{fps / statistics.median(r.fps for r in peer):.2f}" if peer and who == "ours" else ""
+        on_off = ""
+        if who == "ours" and least:
+            off = statistics.median(r.fps for r in results[("ours", algorithm, False)])
+            on_off = f"{fps / off:.3f}"
+        label = f"SB3 {algorithm.upper()}" if who == "sb3" else (
+            f"ours {algorithm.upper()}" + (" + LEAST" if least else ""))
+        rss = max(run.peak_rss_mib for run in runs)
+        print(f"| {label} | {fps:.1f} | {peer_ratio} | {on_off} | {rss:.0f} | "
+              f"{' '.join(f'{r.fps:.1f}' for r in runs)} |")
+
+
+def multirun(args: argparse.Namespace) -> None:
+    """Aggregate frames/s: one run with every core vs two seeds side by side with one thread each."""
+    cores = os.cpu_count() or 1
+    results: dict[tuple[str, str], list[float]] = {}
+    with tempfile.TemporaryDirectory(prefix="multirun_") as tmp:
+        workdir = Path(tmp)
+        for repeat in range(args.repeats):
+            for algorithm in args.algorithms:
+                modes = ("single", "pair") if repeat % 2 == 0 else ("pair", "single")
+                for mode in modes:
+                    if mode == "single":
+                        log_dir = workdir / f"{algorithm}_single_{time.monotonic_ns()}"
+                        proc = _spawn(recipe_command(algorithm, False, args, log_dir, threads=cores), workdir, cores)
+                        _wait(proc, algorithm)
+                        total = _recipe_fps(log_dir, algorithm)
+                    else:
+                        log_dirs = [workdir / f"{algorithm}_pair{seed}_{time.monotonic_ns()}" for seed in range(2)]
+                        procs = [_spawn(recipe_command(algorithm, False, args, d, seed=s, threads=1), workdir, 1)
+                                 for s, d in enumerate(log_dirs)]
+                        for proc in procs:
+                            _wait(proc, algorithm)
+                        total = sum(_recipe_fps(d, algorithm) for d in log_dirs)
+                    results.setdefault((algorithm, mode), []).append(total)
+                    print(f"  repeat {repeat + 1}/{args.repeats} {algorithm} {mode:6s}: {total:7.1f} frames/s in total",
+                          flush=True)
+    print(f"\n{machine()}; our recipes, LEAST off, {args.env}, median of {args.repeats}\n")
+    print(f"| algorithm | 1 run × {cores} threads | 2 runs × 1 thread (sum) | pair / single |")
+    print("|---|---|---|---|")
+    for algorithm in args.algorithms:
+        single = statistics.median(results[(algorithm, "single")])
+        pair = statistics.median(results[(algorithm, "pair")])
+        print(f"| {algorithm.upper()} | {single:.1f} | {pair:.1f} | {pair / single:.2f} |")
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    if args.setup or not (args.no_sb3 or args.multirun):
+        setup_sb3()
+    if args.setup:
+        return
+    multirun(args) if args.multirun else table(args)
+
+
+if __name__ == "__main__":
+    main()
