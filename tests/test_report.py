@@ -1,0 +1,274 @@
+"""The report command on synthetic runs, its statistics, the wandb reader, the sweeps and a tiny multirun.
+
+The multirun test runs two tiny jobs of the SAC recipe through Hydra's basic launcher (~15 s).
+The synthetic runs are what the recipes write: ``config.yaml`` from the recipes' own config
+(composed and resolved as a run would), the scalars through TorchRL's ``CSVLogger`` (the recipes'
+logger), the positions and snapshots through the training helpers. Their curves are chosen so
+that every number the report prints is known.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import hydra
+import numpy as np
+import pytest
+import yaml
+from omegaconf import OmegaConf
+from torchrl.record.loggers import get_logger
+
+from torchrl_least.analysis import (
+    iqm,
+    iqm_interval,
+    normalize_scores,
+    quadrant_fractions,
+    read_scalars,
+    read_wandb_scalars,
+    sample_efficiency,
+)
+from torchrl_least.report import find_runs, group_runs, vanilla_of
+from torchrl_least.training import resolve_config
+from torchrl_least.training.metrics import append_eval_positions
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG_DIR = ROOT / "recipes" / "config"
+SWEEPS = sorted((ROOT / "sweeps").glob("*.yaml"))
+FRAMES = [1000, 2000, 3000, 4000]
+PNG = b"\x89PNG\r\n\x1a\n"
+
+# (task, variant overrides, seed) -> the evaluation score curve at FRAMES.
+CURVES = {
+    ("pointmaze-small", "vanilla", 0): [10, 30, 50, 40],
+    ("pointmaze-small", "vanilla", 1): [10, 50, 50, 60],  # mean 10, 40, 50, 50: best 50 first at 3000
+    ("pointmaze-small", "least", 0): [20, 60, 70, 80],
+    ("pointmaze-small", "least", 1): [20, 40, 70, 80],  # mean 20, 50, ...: reaches 50 at 2000
+    ("pointmaze-small", "q_only", 0): [0, 10, 20, 30],
+    ("pointmaze-small", "q_only", 1): [0, 10, 20, 30],  # never reaches 50
+    ("pointmaze-medium", "vanilla", 0): [0, 0, 0, 0],
+    ("pointmaze-medium", "vanilla", 1): [0, 10, 20, 20],  # mean 0, 5, 10, 10: best 10 first at 3000
+    ("pointmaze-medium", "least", 0): [0, 10, 20, 20],
+    ("pointmaze-medium", "least", 1): [20, 40, 50, 60],  # mean 10, ...: reaches 10 at 1000
+}
+VARIANTS = {"vanilla": ["least.enabled=false"], "least": [], "q_only": ["least.use_td_weight=false"]}
+
+
+def compose(algorithm: str, overrides: list[str]):
+    with hydra.initialize_config_dir(config_dir=str(CONFIG_DIR), version_base=None):
+        return hydra.compose(config_name=algorithm, overrides=overrides)
+
+
+def write_run(folder: Path, task: str, variant: str, seed: int, scores: list[float]) -> None:
+    overrides = [f"env.name={task}", f"seed={seed}", f"logger.log_dir={folder}", *VARIANTS[variant]]
+    cfg = resolve_config(compose("sac", overrides), "sac", overrides=overrides)
+    folder.mkdir(parents=True)
+    OmegaConf.save(cfg, folder / "config.yaml")  # what prepare_run_dir writes
+    logger = get_logger("csv", logger_name=str(folder), experiment_name=cfg.logger.exp_name)
+    least = variant != "vanilla"
+    for i, (frames, score) in enumerate(zip(FRAMES, scores)):
+        metrics = {"eval/normalized_score": float(score), "eval/episode_return": -10.0 + i,
+                   "train/critic_fau": 0.5 - 0.05 * i}
+        if least:
+            metrics |= {"least/stop_rate": 0.1 * i, "least/num_cuts": 10.0 * i, "least/frames_saved": 100.0 * i,
+                        "train/sigma": 0.01 * i}
+        logger.log_metrics(metrics, step=frames)
+    if task == "pointmaze-small" and seed == 0:
+        # The small maze's goal cell is centred at (2, 2), its start at (-2, -2).
+        append_eval_positions(folder / "eval_positions.csv", 4000, [[2.0, 2.0], [-2.0, -2.0]] if least else [[-2, -2]])
+        if variant != "q_only":
+            q, td_error = ([0, 0, 0, 10], [0, 0, 10, 10]) if least else ([0, 1, 2, 3], [0, 0, 0, 20])
+            np.savez(folder / "least_snapshot_1000.npz", q=np.float32(q), td_error=np.float32(td_error),
+                     frames=np.int64(1000), requested_frames=np.int64(1000))
+
+
+@pytest.fixture(scope="module")
+def runs_dir(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("runs")
+    for (task, variant, seed), scores in CURVES.items():
+        write_run(root / "sweep" / f"{task}_{variant}_{seed}", task, variant, seed, scores)
+    (root / "broken").mkdir()
+    (root / "broken" / "config.yaml").write_text("env:\n  name: Hopper-v5\noptim:\n  alpha_init: 1.0\n")  # no log
+    return root
+
+
+def test_runs_are_found_and_grouped_by_what_differs(runs_dir):
+    runs, skipped = find_runs(runs_dir)
+    assert len(runs) == len(CURVES) and {run.source for run in runs} == {"csv"}
+    assert [path.name for path, _ in skipped] == ["broken"]
+    groups = group_runs(runs)
+    labels = {(g.task, g.label): g.seeds for g in groups}
+    assert labels == {
+        ("pointmaze-medium", "SAC"): [0, 1], ("pointmaze-medium", "SAC+LEAST"): [0, 1],
+        ("pointmaze-small", "SAC"): [0, 1], ("pointmaze-small", "SAC+LEAST"): [0, 1],
+        ("pointmaze-small", "SAC+LEAST (Q-only)"): [0, 1],
+    }
+    q_only = next(g for g in groups if g.label.endswith("(Q-only)"))
+    assert q_only.ablation == (("least.use_td_weight", False),)
+    assert vanilla_of(q_only, groups).label == "SAC" and vanilla_of(q_only, groups).task == "pointmaze-small"
+
+
+def test_report_command_writes_the_figures_and_the_known_numbers(runs_dir, tmp_path):
+    out = tmp_path / "report"
+    proc = subprocess.run(
+        [sys.executable, "-m", "torchrl_least.report", str(runs_dir), "--out", str(out), "--bootstrap-reps", "500"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=300,
+        env=dict(os.environ, OMP_NUM_THREADS="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl")),
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert f"wrote {out / 'report.md'}" in proc.stdout
+    figures = ["learning_curves", "sample_efficiency", "final_scores", "noise_schedule", "least_stats",
+               "replay_quadrants", "maze_heatmaps", "critic_fau"]
+    for name in figures:
+        assert (out / f"{name}.png").read_bytes()[:8] == PNG, name
+        assert f"figure {out / name}.png" in proc.stdout
+    report = (out / "report.md").read_text()
+    assert "10 runs in 5 groups" in report and "`broken`" in report
+    # Frames to the vanilla best (the paper's bar figure).
+    assert "| pointmaze-small | SAC+LEAST | SAC | 50 | 3,000 | 2,000 | 0.667 |" in report
+    assert "| pointmaze-small | SAC+LEAST (Q-only) | SAC | 50 | 3,000 | not reached | — |" in report
+    assert "| pointmaze-medium | SAC+LEAST | SAC | 10 | 3,000 | 1,000 | 0.333 |" in report
+    # IQM of the normalized final scores (score / 100): LEAST {0.8, 0.8, 0.2, 0.6} -> 0.7, vanilla -> 0.3.
+    assert "| SAC+LEAST | pointmaze-medium, pointmaze-small | 4 | 0.700 [" in report
+    assert "| SAC | pointmaze-medium, pointmaze-small | 4 | 0.300 [" in report
+    assert "| SAC+LEAST (Q-only) | pointmaze-small | 2 | 0.300 [0.300, 0.300] |" in report
+    # Quadrants, both agents split at the LEAST snapshot's means (2.5, 5).
+    assert "| pointmaze-small | SAC+LEAST | 1,000 | 1 | SAC+LEAST | 0.5 | 0.25 | 0 | 0.25 |" in report
+    assert "| pointmaze-small | SAC | 1,000 | 1 | SAC+LEAST | 0.75 | 0 | 0 | 0.25 |" in report
+    assert "| pointmaze-small | SAC+LEAST | 1 | 2 | 50.0% |" in report  # half the episodes ended in the goal cell
+    assert "| 0 | 0.2 | 10 | 5 | 0.0013 | 0.1000 | 0.1987 |" in report  # SAC's σ(β)
+    assert "| pointmaze-small | SAC | 2 | 0.5 | 0.35 |" in report  # FAU, first and last
+
+
+def test_report_fails_clearly_without_runs(tmp_path):
+    from torchrl_least.report import main
+
+    assert main([str(tmp_path), "--out", str(tmp_path / "out")]) == 2
+    with pytest.raises(ValueError, match="RUNS_DIR"):
+        find_runs(tmp_path / "missing")
+
+
+def test_statistics_on_known_values():
+    assert iqm([0, 1, 2, 3, 4, 5, 6, 100]) == 3.5
+    scores = [np.array([0.1, 0.4, 0.5, 0.9, 0.3]), np.array([0.2, 0.6, 0.7, 0.8, 0.4])]
+    rliable = iqm_interval(scores, reps=2000, seed=0)
+    assert rliable.method.startswith("rliable")
+    assert rliable.iqm == pytest.approx(iqm(np.concatenate(scores)))
+    assert rliable.low < rliable.iqm < rliable.high
+    ragged = iqm_interval([scores[0], scores[1][:3]], reps=2000, seed=0)
+    assert ragged.method.startswith("NumPy") and ragged.low <= ragged.iqm <= ragged.high
+    assert iqm_interval(scores, reps=300, seed=1) == iqm_interval(scores, reps=300, seed=1)  # deterministic
+    with pytest.raises(ValueError, match="confidence"):
+        iqm_interval(scores, confidence=1.5)
+
+    result = sample_efficiency((np.array(FRAMES), np.array([10, 40, 50, 50])), (np.array(FRAMES), np.array([20, 50, 70, 80])))
+    assert result == {"best": 50.0, "vanilla_frames": 3000.0, "least_frames": 2000.0, "ratio": pytest.approx(2 / 3)}
+    assert np.isnan(sample_efficiency((np.array(FRAMES), np.ones(4)), (np.array(FRAMES), np.zeros(4)))["least_frames"])
+
+    q, td_error = np.array([0, 1, 2, 3, np.nan]), np.array([0, 0, 0, 20, 1])
+    np.testing.assert_allclose(quadrant_fractions(q, td_error, 2.5, 5.0), [0.75, 0.0, 0.0, 0.25])  # NaN pair dropped
+    np.testing.assert_allclose(normalize_scores("pointmaze-large", [50.0])[0], [0.5])
+    np.testing.assert_allclose(normalize_scores("Hopper-v5", [-20.272305, 3234.3])[0], [0.0, 1.0])
+    np.testing.assert_allclose(normalize_scores("walker-walk", [500.0])[0], [0.5])
+
+
+def test_wandb_offline_run_is_read_like_a_csv_log(tmp_path, monkeypatch):
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    logger = get_logger("wandb", logger_name=str(tmp_path), experiment_name="run",
+                        wandb_kwargs={"offline": True, "mode": "offline", "project": "test", "log_env_packages": False})
+    for frames, value in [(100, 1.0), (200, 2.5), (300, 4.0)]:
+        logger.log_metrics({"eval/episode_return": value, "least/num_cuts": 10 * value}, step=frames)
+    logger.experiment.finish()
+    metrics = read_wandb_scalars(tmp_path)
+    np.testing.assert_array_equal(metrics["eval/episode_return"], [[100, 1.0], [200, 2.5], [300, 4.0]])
+    np.testing.assert_array_equal(metrics["least/num_cuts"][:, 1], [10, 25, 40])
+    with pytest.raises(FileNotFoundError, match="scalars"):
+        read_scalars(tmp_path)
+
+
+# -- sweeps and launchers -------------------------------------------------------------------------
+def sweep_points(spec: dict) -> list[list[str]]:
+    """The overrides wandb's grid gives the jobs (``key=value`` as its ``${args_no_hyphens}`` writes them).
+
+    Every grid point of the parameters other than the seed, and every seed value at least once
+    (the seed is cycled over the points): the seed cannot make a config invalid if one seed works.
+    """
+    params = spec["parameters"]
+    fixed = {key: p["value"] for key, p in params.items() if "value" in p}
+    grids = {key: p["values"] for key, p in params.items() if "values" in p and key != "seed"}
+    seeds = params["seed"]["values"]
+    points = [dict(zip(grids, values)) for values in itertools.product(*grids.values())]
+    count = max(len(points), len(seeds))
+    return [[f"{key}={value}" for key, value in {**fixed, **points[i % len(points)], "seed": seeds[i % len(seeds)]}.items()]
+            for i in range(count)]
+
+
+def test_the_papers_ablations_each_have_a_sweep():
+    assert {path.stem for path in SWEEPS} == {
+        "omega_scale", "sigma_max", "early_step", "entropy_gamma", "start_frames", "init_episodes", "statistic",
+        "q_only", "no_noise_schedule", "no_resizing",
+    }
+
+
+@pytest.mark.parametrize("path", SWEEPS, ids=[path.stem for path in SWEEPS])
+def test_sweep_points_are_valid_recipe_overrides(path):
+    spec = yaml.safe_load(path.read_text())
+    assert spec["method"] == "grid"
+    assert spec["command"] == ["${env}", "${interpreter}", "${program}", "${args_no_hyphens}"]
+    assert spec["parameters"]["logger.backend"]["value"] == "wandb" and len(spec["parameters"]["seed"]["values"]) >= 5
+    program = ROOT / spec["program"]
+    assert program.is_file(), spec["program"]
+    algorithm = program.stem.removesuffix("_least")
+    swept = [key for key, p in spec["parameters"].items() if "values" in p and key not in ("seed", "env.name")]
+    assert len(swept) == 1, swept
+    seen = set()
+    with hydra.initialize_config_dir(config_dir=str(CONFIG_DIR), version_base=None):
+        for overrides in sweep_points(spec):
+            cfg = resolve_config(hydra.compose(config_name=algorithm, overrides=overrides), algorithm, overrides=overrides)
+            assert cfg.least.enabled and cfg.logger.backend == "wandb"
+            seen.add(OmegaConf.select(cfg, swept[0]))
+    assert len(seen) == len(spec["parameters"][swept[0]]["values"])  # every value reached the config
+
+
+@pytest.mark.parametrize("launcher", ["local", "slurm"])
+def test_launcher_configs_compose(launcher):
+    plugin = {"local": "hydra_plugins.hydra_joblib_launcher", "slurm": "hydra_plugins.hydra_submitit_launcher"}
+    pytest.importorskip(plugin[launcher], reason='pip install -e ".[sweep]"')
+    with hydra.initialize_config_dir(config_dir=str(CONFIG_DIR), version_base=None):
+        cfg = hydra.compose(config_name="sac", overrides=[f"hydra/launcher={launcher}"], return_hydra_config=True)
+    if launcher == "local":
+        assert cfg.hydra.launcher._target_.endswith("JoblibLauncher") and cfg.hydra.launcher.n_jobs == 2
+    else:
+        assert cfg.hydra.launcher._target_.endswith("SlurmLauncher") and cfg.hydra.launcher.timeout_min > 0
+        assert "export OMP_NUM_THREADS=4" in list(cfg.hydra.launcher.setup)
+
+
+def test_multirun_gives_each_job_its_run_folder(tmp_path):
+    sweep_dir = tmp_path / "sweep"
+    overrides = [
+        "-m", "seed=0,1", "env.name=pointmaze-small", "collector.total_frames=400", "collector.init_random_frames=200",
+        "collector.frames_per_batch=100", "least.start_frames=200", "least.init_episodes=2",
+        "network.hidden_sizes=[16,16]", "optim.batch_size=16", "optim.utd_ratio=0.1", "logger.log_every=1",
+        "logger.eval_every=200", "logger.eval_episodes=1", "logger.snapshot_frames=[400]", "checkpoint.every=0",
+        f"hydra.sweep.dir={sweep_dir}",
+    ]
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "sac_least.py"), *overrides], cwd=tmp_path, capture_output=True,
+        text=True, timeout=300,
+        env=dict(os.environ, OMP_NUM_THREADS="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl")),
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for job, seed in (("0", 0), ("1", 1)):
+        folder = sweep_dir / job
+        cfg = OmegaConf.load(folder / "config.yaml")
+        assert cfg.seed == seed and Path(cfg.logger.log_dir) == folder  # logger.log_dir=null: the job's folder
+        metrics = read_scalars(folder)
+        assert [frames for frames, _ in metrics["eval/normalized_score"]] == [200, 400]
+        assert "train/critic_fau" in metrics and (folder / "eval_positions.csv").is_file()
+        assert (folder / "least_snapshot_400.npz").is_file()
+    runs, _ = find_runs(sweep_dir)
+    assert [(g.label, g.seeds) for g in group_runs(runs)] == [("SAC+LEAST", [0, 1])]
