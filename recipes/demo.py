@@ -1,8 +1,10 @@
 """The README's main job: SAC vs SAC+LEAST on the medium dead-end PointMaze, in a few minutes.
 
 Runs ``recipes/sac_least.py`` twice from the same seed — LEAST off (vanilla SAC) and on — side
-by side (one process each, one thread each: that is what a 2-core machine runs best), then reads
-their CSV logs, draws the learning curves and prints a one-line summary.
+by side (one process each, one thread each: that is what a 2-core machine runs best), then runs
+the report (:mod:`torchrl_least.report`) on their run folders — learning curves, frames saved,
+the noise schedule, final positions, ... in ``runs/demo/report.md`` and its PNGs — and prints a
+one-line summary.
 
     python recipes/demo.py                  # ~5 minutes on 2 CPU cores
     python recipes/demo.py --frames 50000   # longer, closer to the paper's regime
@@ -23,10 +25,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # run from a clone without installing
 
-from torchrl_least.analysis import plot_learning_curves, read_scalars  # noqa: E402
+from torchrl_least.analysis import read_scalars  # noqa: E402
+from torchrl_least.report import write_report  # noqa: E402
 
 VARIANTS = {"SAC": "false", "SAC+LEAST": "true"}
-PLOTTED = ["eval/normalized_score", "train/episode_length", "least/frames_saved"]
+REPORT_REPS = 1000  # bootstrap samples of the report's IQM intervals (two runs: a fraction of a second)
 
 
 def launch(label: str, enabled: str, args, log_dir: Path) -> subprocess.Popen:
@@ -80,16 +83,13 @@ def main() -> int:
         for label in failed:
             print(f"[demo] {label} failed; its log: {args.out / (label.replace('+', '_').lower() + '.log')}")
         return 1
-    runs = {label: read_scalars(args.out / label.replace("+", "_").lower()) for label in VARIANTS}
-    figure = plot_learning_curves({label: [run] for label, run in runs.items()}, PLOTTED,
-                                  args.out / "learning_curves.png",
-                                  title=f"dead-end PointMaze (medium), {args.frames} frames, seed {args.seed}")
-    vanilla, least = runs["SAC"], runs["SAC+LEAST"]
+    report = write_report(args.out, args.out, reps=REPORT_REPS)  # learning_curves.png and the other figures
+    vanilla, least = (read_scalars(args.out / label.replace("+", "_").lower()) for label in VARIANTS)
     print(
         f"[demo] {args.frames} frames in {time.perf_counter() - start:.0f} s | final normalized score: "
         f"SAC {last(vanilla, 'eval/normalized_score'):.1f}, SAC+LEAST {last(least, 'eval/normalized_score'):.1f} "
         f"| LEAST cut {last(least, 'least/num_cuts', 0):.0f} episodes, saved {last(least, 'least/frames_saved', 0):.0f} "
-        f"frames | plot: {figure}"
+        f"frames | plot: {args.out / 'learning_curves.png'} | report: {report}"
     )
     return 0
 

@@ -72,6 +72,9 @@ _LEAST_ONLY = ("least", "noise.sigma_max", "noise.temperature", "noise.offset")
 _NO_SCHEDULE_OFFSET = 100.0  # noise.offset beyond it: σ = σ* for every β in [0, 1] (the sweep's "no schedule")
 SNAPSHOT_GLOB = "least_snapshot_*.npz"
 EVAL_POSITIONS_FILE = "eval_positions.csv"
+FIGURES = ("learning_curves", "sample_efficiency", "final_scores", "noise_schedule", "least_stats",
+           "replay_quadrants", "maze_heatmaps", "critic_fau")
+"""The PNGs :func:`write_report` may write (``<name>.png`` in the output folder)."""
 
 
 # -- runs and groups ------------------------------------------------------------------------------
@@ -727,8 +730,8 @@ def write_report(
         reasons = "".join(f"\n  {path}: {why}" for path, why in skipped)
         raise ValueError(f"no run folder ({CONFIG_FILE} and a CSV or wandb log) under {runs_dir}{reasons}")
     out.mkdir(parents=True, exist_ok=True)
-    for stale in out.glob("*.png"):  # a figure whose data is gone must not outlive it
-        stale.unlink()
+    for name in FIGURES:  # a figure of an earlier report whose data is gone must not outlive it
+        (out / f"{name}.png").unlink(missing_ok=True)
     groups = group_runs(runs)
     lines = ["# LEAST report", "", f"{len(runs)} runs in {len(groups)} groups, read from `{runs_dir}`.", ""]
     lines += _table(["task", "group", "seeds", "log", "run folders"], [
@@ -781,8 +784,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"[report] wrote {report}")
-    for figure in sorted(out.glob("*.png")):
-        print(f"[report] figure {figure}")
+    for name in FIGURES:
+        if (out / f"{name}.png").exists():
+            print(f"[report] figure {out / name}.png")
     return 0
 
 
