@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from omegaconf import OmegaConf
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
@@ -182,3 +183,30 @@ def test_snapshot_frames_default_and_accepted_values():
     assert list(resolve("td3").logger.snapshot_frames) == []
     assert list(resolve("sac", "logger.snapshot_frames=[0,200000,1000000]").logger.snapshot_frames) == [
         0, 200_000, 1_000_000]
+
+
+def test_drqv2_fau_counts_q1_of_the_encoded_pixels_and_its_snapshot_hook(tmp_path):
+    from torchrl_least.drqv2.loss import DrQv2Loss
+    from torchrl_least.drqv2.networks import make_drqv2_modules
+    from torchrl_least.training import make_replay_snapshot
+
+    encoder, actor, critic = make_drqv2_modules(3, 2, image_size=32, feature_dim=8, hidden_dim=16)
+    loss = DrQv2Loss(encoder, actor, critic)
+    generator = torch.Generator().manual_seed(0)
+    batch = TensorDict(pixels=torch.randint(0, 255, (6, 3, 32, 32), dtype=torch.uint8, generator=generator),
+                       action=torch.rand(6, 2, generator=generator) * 2 - 1, batch_size=[6])
+    batch["next"] = TensorDict(pixels=batch["pixels"].flip(0), reward=torch.randn(6, 1, generator=generator),
+                               terminated=torch.zeros(6, 1, dtype=torch.bool), batch_size=[6])
+    fau = critic_fau(loss, FixedBuffer(batch))["train/critic_fau"]
+    with torch.no_grad(), loss.qvalue_network_params.to_module(loss.qvalue_network):
+        encoded = encoder(batch.clone())
+        expected = fraction_active_units(loss.qvalue_network, encoded, scope=loss.qvalue_network.module.q1)
+    assert fau == pytest.approx(expected)
+
+    cfg = OmegaConf.create({"logger": {"snapshot_frames": [12], "log_dir": str(tmp_path)},
+                            "least": {"q_reduction": "min"}, "replay_buffer": {"size": 1000}})
+    snapshots = make_replay_snapshot(cfg, None, loss)  # a vanilla DrQ-v2 run: the encoded value hook
+    assert snapshots.capacity == 1000
+    snapshots.update(batch, 12)
+    saved = read_snapshot(tmp_path / "least_snapshot_12.npz")
+    assert saved["q"].shape == saved["td_error"].shape == (6,) and np.isfinite(saved["td_error"]).all()

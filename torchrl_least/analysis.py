@@ -2,7 +2,7 @@
 
 The recipes log through TorchRL's ``CSVLogger``: one file per metric,
 ``<run>/<exp_name>/scalars/<group>/<name>.csv``, each line ``frame,value``; with
-``logger.backend=wandb`` an offline run's rows are in ``<run>/wandb/offline-run-*/run-*.wandb``.
+``logger.backend=wandb`` a run's rows are in ``<run>/wandb/[offline-]run-*/run-*.wandb``.
 These helpers read both, put several seeds of one configuration on a common frame grid, and
 compute what the report (:mod:`torchrl_least.report`) shows: learning curves as mean ± std over
 seeds, frames to reach the vanilla agent's best score, normalized final scores and their IQM with
@@ -228,13 +228,22 @@ def _wandb_records(path: Path) -> list[bytes]:
 
 
 def _wandb_history_rows(path: Path) -> list[dict]:
-    """The rows ``wandb.log`` wrote into one ``.wandb`` file, as ``{key: value}`` dicts."""
-    from wandb.proto import wandb_internal_pb2
+    """The rows ``wandb.log`` wrote into one ``.wandb`` file, as ``{key: value}`` dicts.
 
+    Raises:
+        ValueError: if wandb is missing or the file is not a log this reader understands.
+    """
+    try:
+        from wandb.proto import wandb_internal_pb2
+    except ImportError as err:
+        raise ValueError(f"reading {path} needs the wandb package ({err})") from None
     rows = []
     for raw in _wandb_records(path):
         record = wandb_internal_pb2.Record()
-        record.ParseFromString(raw)
+        try:
+            record.ParseFromString(raw)
+        except Exception as err:  # protobuf's DecodeError, or a format wandb changed
+            raise ValueError(f"{path} is not a wandb transaction log this reader understands: {err}") from None
         if record.WhichOneof("record_type") == "history":
             rows.append(
                 {item.key or "/".join(item.nested_key): json.loads(item.value_json) for item in record.history.item}
@@ -242,25 +251,36 @@ def _wandb_history_rows(path: Path) -> list[dict]:
     return rows
 
 
+def _wandb_run_files(run_dir: Path) -> list[Path]:
+    """The ``run-<id>.wandb`` logs of the wandb runs under ``run_dir`` (offline or online), oldest first."""
+    files = {
+        path.resolve() for path in run_dir.rglob("run-*.wandb")
+        if path.parent.name.startswith(("offline-run-", "run-"))
+    }
+    # Folder names are [offline-]run-<YYYYMMDD_HHMMSS>-<id>: order by the time stamp.
+    return sorted(files, key=lambda path: path.parent.name.split("run-", 1)[1])
+
+
 def read_wandb_scalars(run_dir: str | os.PathLike) -> dict[str, np.ndarray]:
-    """Every scalar of the wandb offline runs under ``run_dir``, as :func:`read_scalars` returns them.
+    """Every scalar of the wandb runs under ``run_dir``, as :func:`read_scalars` returns them.
 
     Why: ``logger.backend=wandb`` (the sweeps) writes no CSV, and an offline run keeps its rows
     only in its binary ``run-<id>.wandb`` transaction log (no ``wandb-summary.json`` before a
-    sync). This reads that log with wandb's own protobuf classes, without the network or the
-    wandb service. TorchRL's ``WandbLogger`` logs each metric ``group/name`` beside its step in
-    ``group/step``; without one, wandb's ``_step`` is used. The log format is wandb's internal
-    one: if a future wandb changes it, this raises and the report says so (CSV logs stay the
-    reliable path).
+    sync; an online run keeps the same log locally). This reads that log with wandb's own
+    protobuf classes, without the network or the wandb service. TorchRL's ``WandbLogger`` logs
+    each metric ``group/name`` beside its step in ``group/step``; without one, wandb's ``_step``
+    is used. The log format is wandb's internal one: if a future wandb changes it, this raises a
+    ``ValueError`` and the report lists the run as skipped (CSV logs stay the reliable path).
 
     Raises:
-        FileNotFoundError: if ``run_dir`` holds no ``offline-run-*/run-*.wandb`` file.
+        FileNotFoundError: if ``run_dir`` holds no ``[offline-]run-*/run-*.wandb`` file.
+        ValueError: if a log cannot be read.
     """
-    files = sorted(Path(run_dir).rglob("offline-run-*/run-*.wandb"))
+    files = _wandb_run_files(Path(run_dir))
     if not files:
-        raise FileNotFoundError(f"no wandb offline run (offline-run-*/run-*.wandb) under {run_dir}")
+        raise FileNotFoundError(f"no wandb run ([offline-]run-*/run-*.wandb) under {run_dir}")
     series: dict[str, list[tuple[float, float]]] = {}
-    for path in files:  # a resumed run appends a new offline-run folder: later rows win
+    for path in files:  # a resumed run appends a new run folder: later rows win
         for row in _wandb_history_rows(path):
             for key, value in row.items():
                 if key.startswith("_") or key == "step" or key.endswith("/step"):
@@ -280,7 +300,7 @@ def read_wandb_scalars(run_dir: str | os.PathLike) -> dict[str, np.ndarray]:
 
 
 def read_run_scalars(run_dir: str | os.PathLike) -> tuple[dict[str, np.ndarray], str]:
-    """A run's scalars and where they came from: ``"csv"`` (preferred) or ``"wandb"`` (offline runs).
+    """A run's scalars and where they came from: ``"csv"`` (preferred) or ``"wandb"``.
 
     Raises:
         FileNotFoundError: if the run has neither a CSV log nor a wandb offline run.
@@ -292,7 +312,7 @@ def read_run_scalars(run_dir: str | os.PathLike) -> tuple[dict[str, np.ndarray],
     try:
         return read_wandb_scalars(run_dir), "wandb"
     except FileNotFoundError:
-        raise FileNotFoundError(f"no CSV log (*/scalars/) and no wandb offline run under {run_dir}") from None
+        raise FileNotFoundError(f"no CSV log (*/scalars/) and no wandb run under {run_dir}") from None
 
 
 def read_eval_positions(path: str | os.PathLike) -> np.ndarray:
@@ -464,7 +484,7 @@ def iqm_interval(
         try:
             from rliable import library as rly
             from rliable import metrics as rly_metrics
-        except Exception as err:  # noqa: BLE001 - rliable's imports (arch, pandas) fail in many ways
+        except Exception as err:  # rliable's imports (arch, pandas) fail in many ways
             method = f"NumPy stratified bootstrap (rliable unavailable: {type(err).__name__})"
         else:
             matrix = np.stack(tasks, axis=1)  # (runs, tasks)

@@ -553,27 +553,14 @@ def quadrants_section(groups: Sequence[Group], out: Path, frame: int | None = No
         with_snapshots = [(g, snaps) for g, snaps in with_snapshots if any(snaps)]
         if not with_snapshots:
             continue
-        frame_sets = [set().union(*snaps) for _, snaps in with_snapshots]
-        common = set.intersection(*frame_sets)
-        if frame is not None and frame in common:
-            chosen = frame
-        else:
-            chosen = max(common) if common else max(set.union(*frame_sets))
+        chosen = _snapshot_frame([set().union(*snaps) for _, snaps in with_snapshots], frame)
         loaded = {g.label: [read_snapshot(s[chosen]) for s in snaps if chosen in s] for g, snaps in with_snapshots}
         loaded = {label: snaps for label, snaps in loaded.items() if snaps}
-        # The paper splits both agents' buffers at the means of the LEAST agent's.
-        least_labels = [g.label for g, _ in with_snapshots if g.least and g.label in loaded]
         for group, _ in with_snapshots:
             if group.label not in loaded:
                 continue
-            reference = group.label if group.least else next(
-                (g.label for g in task_groups if g.least and g.label in least_labels and vanilla_of(g, groups) is group),
-                least_labels[0] if least_labels else group.label,
-            )
-            ref_q = np.concatenate([s["q"] for s in loaded[reference]])
-            ref_g = np.concatenate([s["td_error"] for s in loaded[reference]])
-            finite = np.isfinite(ref_q) & np.isfinite(ref_g)
-            splits = (float(ref_q[finite].mean()), float(ref_g[finite].mean()))
+            reference = _split_reference(group, [g for g, _ in with_snapshots if g.label in loaded], groups)
+            splits = _means(loaded[reference])
             fractions = np.array([quadrant_fractions(s["q"], s["td_error"], *splits) for s in loaded[group.label]])
             panels.append((task, group.label, loaded[group.label], splits, fractions.mean(0), reference))
             rows.append([task, group.label, f"{chosen:,}", len(fractions), reference,
@@ -585,9 +572,42 @@ def quadrants_section(groups: Sequence[Group], out: Path, frame: int | None = No
               "replay buffer of that size holds — each computed with the critic at collection time "
               "(vanilla runs: the same value hook on their own critic). As in the paper, every group of a "
               "task is split at the means of Q̂ and of the TD error of a LEAST group's snapshot (column "
-              "\"split by\"); white = low Q̂ / low TD error (little to learn), black = high / high. "
+              "\"split by\"); white = low Q̂ / low TD error (little to learn), blue = low Q̂ / high TD "
+              "error, orange = high Q̂ / low TD error, black = high / high. "
               "Fractions: mean ± std over seeds.", "", "![replay quadrants](replay_quadrants.png)", ""]
     return lines + _table(["task", "group", "frame", "seeds", "split by", *QUADRANTS], rows) + [""]
+
+
+def _snapshot_frame(frame_sets: Sequence[set[int]], requested: int | None) -> int:
+    """The snapshot frame of a task: ``requested`` if every group has it, else the latest they all have.
+
+    With no frame common to all groups, the latest frame any group has.
+    """
+    common = set.intersection(*frame_sets)
+    if requested is not None and requested in common:
+        return requested
+    return max(common) if common else max(set.union(*frame_sets))
+
+
+def _split_reference(group: Group, with_snapshots: Sequence[Group], groups: Sequence[Group]) -> str:
+    """The group whose snapshot means split ``group``'s: the paper splits both agents at the LEAST agent's.
+
+    A LEAST group splits at its own means; a vanilla group at those of the LEAST group it is
+    compared with (else the task's first LEAST group with a snapshot, else its own).
+    """
+    if group.least:
+        return group.label
+    least = [g for g in with_snapshots if g.least]
+    paired = [g for g in least if vanilla_of(g, groups) is group]
+    return (paired or least or [group])[0].label
+
+
+def _means(snapshots: Sequence[Mapping[str, np.ndarray]]) -> tuple[float, float]:
+    """The means of Q̂ and of the TD error over the finite pairs of ``snapshots`` (pooled)."""
+    q = np.concatenate([s["q"] for s in snapshots])
+    td_error = np.concatenate([s["td_error"] for s in snapshots])
+    finite = np.isfinite(q) & np.isfinite(td_error)
+    return float(q[finite].mean()), float(td_error[finite].mean())
 
 
 def _plot_quadrants(panels, path: Path, max_points: int = 20_000) -> Path:
