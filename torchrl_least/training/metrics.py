@@ -428,7 +428,9 @@ def critic_fau(loss_module, replay_buffer, max_samples: int = FAU_SAMPLES) -> di
     params = loss_module.qvalue_network_params
     if params.batch_dims:
         params = params[0]  # the ensemble's parameters are stacked along a first dimension
-    with torch.random.fork_rng(devices=[]):
+    # The sample's random draws (CPU, or the GPU of a CUDA storage) must not shift the training's stream.
+    cuda = list(range(torch.cuda.device_count())) if torch.cuda.is_initialized() else []
+    with torch.random.fork_rng(devices=cuda):
         batch = replay_buffer.sample()
     batch = batch.reshape(-1)[:max_samples].to(params.device)
     encoder = getattr(loss_module, "encoder", None)
