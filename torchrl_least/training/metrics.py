@@ -35,6 +35,7 @@ __all__ = [
     "EVAL_POSITIONS_FILE",
     "FAU_ACTIVATIONS",
     "SNAPSHOT_CAPACITY",
+    "SNAPSHOT_GLOB",
     "BatchMetrics",
     "LossMeter",
     "ReplaySnapshot",
@@ -446,6 +447,10 @@ def critic_fau(loss_module, replay_buffer, max_samples: int = FAU_SAMPLES) -> di
     finally:
         critic.train(training)
     return {"train/critic_fau": fau}
+
+
+SNAPSHOT_GLOB = "least_snapshot_*.npz"
+"""The files :class:`ReplaySnapshot` writes into a run folder (see :func:`snapshot_path`)."""
 
 
 def snapshot_path(log_dir: str | os.PathLike, frames: int) -> Path:

@@ -1,25 +1,13 @@
-"""``python -m torchrl_least.report RUNS_DIR --out DIR``: the paper's figures and tables from run folders.
+"""The report's sections: each draws its figure (when there is data) and returns its markdown lines.
 
-A run folder is what a recipe writes to its ``logger.log_dir``: ``config.yaml`` (the resolved
-config), a CSV log (``<exp_name>/scalars/``, the default) or a wandb offline run (``wandb/``), and
-the diagnostics of :mod:`torchrl_least.training.metrics` (``eval_positions.csv``,
-``least_snapshot_<frame>.npz``). Every run folder under ``RUNS_DIR`` is found (a Hydra multirun
-sweep folder, a folder of ``logger.log_dir``s, ...), and runs are grouped by algorithm, task,
-``least.enabled`` and any other config key whose value differs between the runs of that
-algorithm and task (an ablation: ``least.use_td_weight=false`` gives "SAC+LEAST (Q-only)"); the
-runs of a group are its seeds. ``DIR/report.md`` holds the tables and links the PNG figures
-beside it (see :func:`write_report`).
-
-Run it as ``python -m torchrl_least.report runs/ --out runs/report``.
+Every section takes the groups of :func:`~torchrl_least.report.runs.group_runs` and the output
+folder; a section without data says what it needs instead of drawing an empty figure.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
-import sys
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -28,253 +16,36 @@ import numpy as np
 from torchrl_least.analysis import (
     QUADRANTS,
     IQMEstimate,
+    get_pyplot,
     group_curve,
     iqm_interval,
     normalize_scores,
     plot_curve_grid,
     quadrant_fractions,
     read_eval_positions,
-    read_run_scalars,
     read_snapshot,
     sample_efficiency,
     save_figure,
 )
+from torchrl_least.report.runs import Group, Run, by_task, final_score, score_metric, show_value, vanilla_of
+from torchrl_least.training.metrics import EVAL_POSITIONS_FILE, SNAPSHOT_GLOB
 
 __all__ = [
-    "ALGORITHM_LABELS",
-    "CONFIG_FILE",
-    "Group",
-    "Run",
-    "find_runs",
-    "group_runs",
-    "main",
-    "score_metric",
-    "write_report",
+    "FIGURES",
+    "fau_section",
+    "final_scores_section",
+    "learning_curves_section",
+    "least_stats_section",
+    "maze_heatmaps_section",
+    "noise_schedule_section",
+    "quadrants_section",
+    "sample_efficiency_section",
+    "table",
 ]
 
-CONFIG_FILE = "config.yaml"
-"""The resolved config every recipe writes into its run folder (``prepare_run_dir``)."""
-
-ALGORITHM_LABELS = {"td3": "TD3", "sac": "SAC", "redq": "REDQ", "drqv2": "DrQ-v2"}
-
-# A key only one recipe's yaml has tells the algorithm (REDQ before SAC: both have alpha_init).
-_ALGORITHM_MARKERS = (
-    ("drqv2", "env.action_repeat"),
-    ("td3", "optim.policy_update_delay"),
-    ("redq", "optim.sub_sample_len"),
-    ("sac", "optim.alpha_init"),
-)
-# Keys that never make two runs different experiments (bookkeeping, devices, evaluation).
-_NOT_GROUPED = ("seed", "resume", "device", "num_threads", "logger", "checkpoint", "compile",
-                "replay_buffer.device", "env.gl_backend", "collector.env_backend", "least.enabled")
-# Keys that change nothing without LEAST: β never reaches the noise module of a vanilla run.
-_LEAST_ONLY = ("least", "noise.sigma_max", "noise.temperature", "noise.offset")
-_NO_SCHEDULE_OFFSET = 100.0  # noise.offset beyond it: σ = σ* for every β in [0, 1] (the sweep's "no schedule")
-SNAPSHOT_GLOB = "least_snapshot_*.npz"
-EVAL_POSITIONS_FILE = "eval_positions.csv"
 FIGURES = ("learning_curves", "sample_efficiency", "final_scores", "noise_schedule", "least_stats",
            "replay_quadrants", "maze_heatmaps", "critic_fau")
-"""The PNGs :func:`write_report` may write (``<name>.png`` in the output folder)."""
-
-
-# -- runs and groups ------------------------------------------------------------------------------
-@dataclass
-class Run:
-    """One run folder: its resolved config (flattened to dotted keys) and its logged scalars."""
-
-    path: Path
-    config: dict[str, Any]
-    algorithm: str
-    scalars: dict[str, np.ndarray]
-    source: str
-
-    @property
-    def task(self) -> str:
-        return str(self.config["env.name"])
-
-    @property
-    def least(self) -> bool:
-        return bool(self.config.get("least.enabled", False))
-
-    @property
-    def seed(self) -> int:
-        return int(self.config.get("seed", 0))
-
-
-@dataclass
-class Group:
-    """Runs (seeds) of one configuration: algorithm, task, LEAST on or off, and ablation values."""
-
-    label: str
-    algorithm: str
-    task: str
-    least: bool
-    ablation: tuple[tuple[str, Any], ...]
-    runs: list[Run] = field(default_factory=list)
-
-    @property
-    def scalars(self) -> list[dict[str, np.ndarray]]:
-        return [run.scalars for run in self.runs]
-
-    @property
-    def seeds(self) -> list[int]:
-        return sorted(run.seed for run in self.runs)
-
-
-def flatten(config: Mapping, prefix: str = "") -> dict[str, Any]:
-    """``{"a": {"b": 1}}`` → ``{"a.b": 1}``; lists become tuples (hashable)."""
-    flat = {}
-    for key, value in config.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, Mapping):
-            flat.update(flatten(value, f"{name}."))
-        else:
-            flat[name] = tuple(value) if isinstance(value, list) else value
-    return flat
-
-
-def infer_algorithm(config: Mapping[str, Any]) -> str:
-    """The recipe a flattened config comes from, by a key only that recipe has, else its ``exp_name``."""
-    for algorithm, key in _ALGORITHM_MARKERS:
-        if key in config:
-            return algorithm
-    prefix = str(config.get("logger.exp_name", "")).split("_", 1)[0]
-    if prefix in ALGORITHM_LABELS:
-        return prefix
-    raise ValueError(f"config has none of the recipes' keys {[key for _, key in _ALGORITHM_MARKERS]}")
-
-
-def find_runs(root: str | Path) -> tuple[list[Run], list[tuple[Path, str]]]:
-    """Every run folder under ``root`` (a folder with ``config.yaml`` and a log), and those skipped, with why."""
-    from omegaconf import OmegaConf
-
-    root = Path(root)
-    if not root.is_dir():
-        raise ValueError(f"RUNS_DIR must be a folder, got {str(root)!r}")
-    runs, skipped = [], []
-    for path in sorted(root.rglob(CONFIG_FILE)):
-        parts = path.relative_to(root).parts
-        if ".hydra" in parts or "wandb" in parts:  # Hydra's unresolved copy; wandb's own files
-            continue
-        folder = path.parent
-        try:
-            config = flatten(OmegaConf.to_container(OmegaConf.load(path)))
-            if "env.name" not in config:
-                raise ValueError("config.yaml has no env.name")
-            algorithm = infer_algorithm(config)
-            scalars, source = read_run_scalars(folder)
-        except (OSError, ValueError, KeyError) as err:
-            skipped.append((folder, f"{type(err).__name__}: {err}"))
-            continue
-        runs.append(Run(folder, config, algorithm, scalars, source))
-    return runs, skipped
-
-
-def _matches(key: str, prefixes: Sequence[str]) -> bool:
-    return any(key == prefix or key.startswith(f"{prefix}.") for prefix in prefixes)
-
-
-def _relevant(run: Run) -> dict[str, Any]:
-    """The config keys that can make ``run`` a different experiment from another of its task."""
-    return {
-        key: value for key, value in run.config.items()
-        if not _matches(key, _NOT_GROUPED) and (run.least or not _matches(key, _LEAST_ONLY))
-    }
-
-
-def _differing_keys(runs: Sequence[Run]) -> list[str]:
-    """Keys whose value differs between runs that have them; keys a backbone preset sets are left to ``preset``."""
-    values: dict[str, set] = {}
-    for run in runs:
-        for key, value in _relevant(run).items():
-            values.setdefault(key, set()).add(value)
-    keys = sorted(key for key, seen in values.items() if len(seen) > 1)
-    if "preset" in keys:
-        from torchrl_least.training.presets import BACKBONE_PRESETS
-
-        preset_keys = {key for presets in BACKBONE_PRESETS.values() for algo in presets.values() for key in algo}
-        keys = [key for key in keys if key not in preset_keys]
-    return keys
-
-
-def _show(value: Any) -> str:
-    if value is None:
-        return "null"
-    if isinstance(value, bool):
-        return str(value).lower()
-    if isinstance(value, float):
-        return f"{value:g}"
-    return str(value)
-
-
-def _ablation_name(key: str, value: Any) -> str | None:
-    """How an ablation value reads in a label (``None``: the paper's default, not shown)."""
-    if key == "preset" and value == "droq":
-        return None  # the label's algorithm says DroQ
-    if key == "least.use_td_weight":
-        return None if value else "Q-only"
-    if key == "least.statistic":
-        return None if value == "median" else str(value)
-    if key == "least.entropy_gamma" and value is None:
-        return "no resizing"
-    if key == "noise.offset" and isinstance(value, (int, float)) and value >= _NO_SCHEDULE_OFFSET:
-        return "no noise schedule"
-    short = key.removeprefix("least.")
-    return f"{short}={_show(value)}"
-
-
-def _label(algorithm: str, config: Mapping[str, Any], least: bool, ablation: Sequence[tuple[str, Any]]) -> str:
-    base = "DroQ" if algorithm == "sac" and config.get("preset") == "droq" else ALGORITHM_LABELS[algorithm]
-    parts = [name for key, value in ablation if (name := _ablation_name(key, value))]
-    return f"{base}{'+LEAST' if least else ''}" + (f" ({', '.join(parts)})" if parts else "")
-
-
-def group_runs(runs: Sequence[Run]) -> list[Group]:
-    """Groups runs by (algorithm, task, least.enabled, differing keys); sorted by task, then label."""
-    by_task: dict[tuple[str, str], list[Run]] = {}
-    for run in runs:
-        by_task.setdefault((run.algorithm, run.task), []).append(run)
-    groups: dict[tuple, Group] = {}
-    for (algorithm, task), task_runs in by_task.items():
-        keys = _differing_keys(task_runs)
-        for run in task_runs:
-            relevant = _relevant(run)
-            ablation = tuple((key, relevant[key]) for key in keys if key in relevant)
-            identity = (algorithm, task, run.least, ablation)
-            if identity not in groups:
-                label = _label(algorithm, run.config, run.least, ablation)
-                groups[identity] = Group(label, algorithm, task, run.least, ablation)
-            groups[identity].runs.append(run)
-    for group in groups.values():
-        group.runs.sort(key=lambda run: run.seed)
-    return sorted(groups.values(), key=lambda g: (g.task, g.algorithm, g.least, g.label))
-
-
-def vanilla_of(group: Group, groups: Sequence[Group]) -> Group | None:
-    """The vanilla group ``group`` (a LEAST group) is compared with: same algorithm, task and non-LEAST keys."""
-    shared = {(key, value) for key, value in group.ablation if not _matches(key, _LEAST_ONLY)}
-    candidates = [g for g in groups if not g.least and g.algorithm == group.algorithm and g.task == group.task]
-    exact = [g for g in candidates if set(g.ablation) == shared]
-    if exact:
-        return exact[0]
-    return candidates[0] if len(candidates) == 1 else None
-
-
-def score_metric(task: str) -> str:
-    """The evaluation metric a task is scored by: the mazes' 0-100 score, else the episode return."""
-    return "eval/normalized_score" if task.startswith("pointmaze-") else "eval/episode_return"
-
-
-def _by_task(groups: Sequence[Group]) -> dict[str, list[Group]]:
-    tasks: dict[str, list[Group]] = {}
-    for group in groups:
-        tasks.setdefault(group.task, []).append(group)
-    return tasks
-
-
-def _final(run: Run, metric: str) -> float:
-    values = run.scalars.get(metric)
-    return float(values[-1, 1]) if values is not None and len(values) else math.nan
+"""The PNGs the sections may write (``<name>.png`` in the output folder)."""
 
 
 def _fmt(value: float, digits: int = 3) -> str:
@@ -294,17 +65,16 @@ def _mean_std(values) -> str:
     return f"{_fmt(values.mean())} ± {_fmt(values.std())}" if values.size > 1 else _fmt(values[0])
 
 
-def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+def table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     return lines + ["| " + " | ".join(str(cell) for cell in row) + " |" for row in rows]
 
 
-# -- sections: each draws its figure (if there is data) and returns its markdown lines ------------
 def learning_curves_section(groups: Sequence[Group], out: Path) -> list[str]:
     """Mean ± std over seeds of each task's evaluation score, one panel per task."""
     lines = ["## Learning curves", ""]
     panels = [(task, score_metric(task), {g.label: g.scalars for g in task_groups})
-              for task, task_groups in _by_task(groups).items()]
+              for task, task_groups in by_task(groups).items()]
     panels = [panel for panel in panels if any(group_curve(runs, panel[1])[1].size for runs in panel[2].values())]
     if not panels:
         return lines + ["No evaluation scores were logged (`logger.eval_every`).", ""]
@@ -319,8 +89,8 @@ def learning_curves_section(groups: Sequence[Group], out: Path) -> list[str]:
         if values.size == 0:
             continue
         rows.append([group.task, group.label, len(group.runs), f"{frames[-1]:,.0f}",
-                     _mean_std([_final(run, metric) for run in group.runs]), _fmt(values.mean(0).max())])
-    return lines + _table(["task", "group", "seeds", "last frame", "final score (mean ± std)", "best mean"], rows) + [""]
+                     _mean_std([final_score(run, metric) for run in group.runs]), _fmt(values.mean(0).max())])
+    return lines + table(["task", "group", "seeds", "last frame", "final score (mean ± std)", "best mean"], rows) + [""]
 
 
 def sample_efficiency_section(groups: Sequence[Group], out: Path) -> list[str]:
@@ -347,13 +117,11 @@ def sample_efficiency_section(groups: Sequence[Group], out: Path) -> list[str]:
               "reaches the best value of the vanilla group's mean curve, and the frame at which the vanilla "
               "curve itself first reaches it. Ratio = LEAST / vanilla (below 1: LEAST gets there sooner).", "",
               "![sample efficiency](sample_efficiency.png)", ""]
-    return lines + _table(["task", "LEAST group", "vanilla group", "vanilla best (mean)", "vanilla frames",
+    return lines + table(["task", "LEAST group", "vanilla group", "vanilla best (mean)", "vanilla frames",
                            "LEAST frames", "ratio"], rows) + [""]
 
 
 def _plot_sample_efficiency(bars, path: Path) -> Path:
-    from torchrl_least.analysis import get_pyplot
-
     plt = get_pyplot()
     fig, ax = plt.subplots(figsize=(max(4.5, 1.6 * len(bars) + 1.5), 3.6))
     x = np.arange(len(bars))
@@ -377,9 +145,9 @@ def _normalized_finals(groups: Sequence[Group]) -> tuple[dict[str, dict[str, np.
     """``label -> task -> normalized final scores`` (one per seed) and each task's normalization."""
     finals: dict[str, dict[str, np.ndarray]] = {}
     how: dict[str, str] = {}
-    for task, task_groups in _by_task(groups).items():
+    for task, task_groups in by_task(groups).items():
         metric = score_metric(task)
-        raw = {g.label: np.array([_final(run, metric) for run in g.runs]) for g in task_groups}
+        raw = {g.label: np.array([final_score(run, metric) for run in g.runs]) for g in task_groups}
         raw = {label: values[np.isfinite(values)] for label, values in raw.items()}
         raw = {label: values for label, values in raw.items() if values.size}
         if not raw:
@@ -415,14 +183,12 @@ def final_scores_section(groups: Sequence[Group], out: Path, reps: int, seed: in
         est = estimates[label]
         rows.append([label, ", ".join(tasks), pooled.size, f"{est.iqm:.3f} [{est.low:.3f}, {est.high:.3f}]",
                      f"{np.median(pooled):.3f}", f"{pooled.mean():.3f}", est.method])
-    lines += _table(["group", "tasks", "runs", "IQM [95 % CI]", "median", "mean", "interval"], rows) + [""]
+    lines += table(["group", "tasks", "runs", "IQM [95 % CI]", "median", "mean", "interval"], rows) + [""]
     lines += ["Normalization:", ""] + [f"- {task}: {method}" for task, method in how.items()] + [""]
     return lines
 
 
 def _plot_final_scores(finals, estimates: Mapping[str, IQMEstimate], path: Path) -> Path:
-    from torchrl_least.analysis import get_pyplot
-
     plt = get_pyplot()
     labels = list(finals)
     fig, (box_ax, iqm_ax) = plt.subplots(1, 2, figsize=(max(7.0, 1.3 * len(labels) + 4), 3.8))
@@ -456,7 +222,6 @@ def noise_schedule_section(groups: Sequence[Group], out: Path) -> list[str]:
     """σ(β) of Eq. noise for each LEAST group's noise config, with the (β, σ) pairs the runs logged."""
     import torch
 
-    from torchrl_least.analysis import get_pyplot
     from torchrl_least.functional import adaptive_sigma
 
     lines = ["## Noise schedule σ(β)", ""]
@@ -474,7 +239,7 @@ def noise_schedule_section(groups: Sequence[Group], out: Path) -> list[str]:
             sigma = adaptive_sigma(beta, *params).numpy()
             ax.plot(beta.numpy(), sigma, label=f"σ*={params[0]:g}, σ̄={params[1]:g}, T={params[2]:g}, c={params[3]:g}")
             at = [float(adaptive_sigma(b, *params)) for b in (0.0, 0.5, 1.0)]
-            rows.append([_show(params[0]), _show(params[1]), _show(params[2]), _show(params[3]),
+            rows.append([show_value(params[0]), show_value(params[1]), show_value(params[2]), show_value(params[3]),
                          *[f"{value:.4f}" for value in at], group.label])
         logged = [_paired(run.scalars, "least/stop_rate", "train/sigma") for run in group.runs]
         logged = np.concatenate([pairs for pairs in logged if len(pairs)] or [np.zeros((0, 2))])
@@ -489,7 +254,7 @@ def noise_schedule_section(groups: Sequence[Group], out: Path) -> list[str]:
     lines += ["Eq. noise, σ = clamp(σ̄ / (1 + exp(−β·T + c)), σ*, σ̄), from each run's config (DrQ-v2: σ* is "
               "its schedule's final std); the points are the (β, σ) the runs logged (`least/stop_rate`, "
               "`train/sigma`, window means).", "", "![noise schedule](noise_schedule.png)", ""]
-    return lines + _table(["σ*", "σ̄", "T", "c", "σ(0)", "σ(0.5)", "σ(1)", "first group"], rows) + [""]
+    return lines + table(["σ*", "σ̄", "T", "c", "σ(0)", "σ(0.5)", "σ(1)", "first group"], rows) + [""]
 
 
 def _paired(scalars: Mapping[str, np.ndarray], x_metric: str, y_metric: str) -> np.ndarray:
@@ -508,13 +273,13 @@ def least_stats_section(groups: Sequence[Group], out: Path) -> list[str]:
     """Stop rate β, frames saved and cuts over training, for the LEAST groups of each task."""
     lines = ["## Stop rate and frames saved", ""]
     panels, rows = [], []
-    for task, task_groups in _by_task(groups).items():
+    for task, task_groups in by_task(groups).items():
         least_groups = {g.label: g.scalars for g in task_groups if g.least}
         if not any("least/num_cuts" in run for runs in least_groups.values() for run in runs):
             continue
         panels += [(f"{task}: {metric.split('/')[1]}", metric, least_groups) for metric in LEAST_METRICS]
         for group in (g for g in task_groups if g.least):
-            finals = {metric: [_final(run, metric) for run in group.runs] for metric in LEAST_METRICS}
+            finals = {metric: [final_score(run, metric) for run in group.runs] for metric in LEAST_METRICS}
             total = [float(run.scalars["least/frames_saved"][-1, 0]) if "least/frames_saved" in run.scalars
                      else math.nan for run in group.runs]
             saved_share = [s / t if t > 0 else math.nan for s, t in zip(finals["least/frames_saved"], total)]
@@ -527,7 +292,7 @@ def least_stats_section(groups: Sequence[Group], out: Path) -> list[str]:
     lines += ["`least/stop_rate` (β, the share of the last `least.noise_window` episodes cut before "
               "`least.early_step`), `least/frames_saved` (frames the cut episodes did not play, up to their "
               "time limit) and `least/num_cuts`, mean ± std over seeds.", "", "![LEAST stats](least_stats.png)", ""]
-    return lines + _table(["task", "group", "seeds", "final β", "cuts", "frames saved",
+    return lines + table(["task", "group", "seeds", "final β", "cuts", "frames saved",
                            "frames saved / frames collected"], rows) + [""]
 
 
@@ -548,7 +313,7 @@ def quadrants_section(groups: Sequence[Group], out: Path, frame: int | None = No
     """The replay-buffer quadrants of Q̂ and TD error at one snapshot frame, LEAST vs vanilla."""
     lines = ["## Replay-buffer quadrants (Q̂ vs TD error)", ""]
     panels, rows = [], []
-    for task, task_groups in _by_task(groups).items():
+    for task, task_groups in by_task(groups).items():
         with_snapshots = [(g, [_snapshots(run) for run in g.runs]) for g in task_groups]
         with_snapshots = [(g, snaps) for g, snaps in with_snapshots if any(snaps)]
         if not with_snapshots:
@@ -575,7 +340,7 @@ def quadrants_section(groups: Sequence[Group], out: Path, frame: int | None = No
               "\"split by\"); white = low Q̂ / low TD error (little to learn), blue = low Q̂ / high TD "
               "error, orange = high Q̂ / low TD error, black = high / high. "
               "Fractions: mean ± std over seeds.", "", "![replay quadrants](replay_quadrants.png)", ""]
-    return lines + _table(["task", "group", "frame", "seeds", "split by", *QUADRANTS], rows) + [""]
+    return lines + table(["task", "group", "frame", "seeds", "split by", *QUADRANTS], rows) + [""]
 
 
 def _snapshot_frame(frame_sets: Sequence[set[int]], requested: int | None) -> int:
@@ -611,8 +376,6 @@ def _means(snapshots: Sequence[Mapping[str, np.ndarray]]) -> tuple[float, float]
 
 
 def _plot_quadrants(panels, path: Path, max_points: int = 20_000) -> Path:
-    from torchrl_least.analysis import get_pyplot
-
     plt = get_pyplot()
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.8), squeeze=False)
     rng = np.random.default_rng(0)
@@ -659,7 +422,7 @@ def maze_heatmaps_section(groups: Sequence[Group], out: Path) -> list[str]:
     _plot_heatmaps(panels, out / "maze_heatmaps.png")
     lines += ["Where the evaluation episodes ended: the final (x, y) of every evaluation episode over "
               "training, all seeds pooled (walls in grey, S start, G goal).", "", "![maze heatmaps](maze_heatmaps.png)", ""]
-    return lines + _table(["task", "group", "seeds", "episodes", "ended in the goal cell"], rows) + [""]
+    return lines + table(["task", "group", "seeds", "episodes", "ended in the goal cell"], rows) + [""]
 
 
 def _in_goal(size: str, xy: np.ndarray) -> float:
@@ -672,7 +435,6 @@ def _in_goal(size: str, xy: np.ndarray) -> float:
 def _plot_heatmaps(panels, path: Path) -> Path:
     from matplotlib.patches import Rectangle
 
-    from torchrl_least.analysis import get_pyplot
     from torchrl_least.envs import DEAD_END_MAZES, cell_center, find_cell
 
     plt = get_pyplot()
@@ -705,7 +467,7 @@ def fau_section(groups: Sequence[Group], out: Path) -> list[str]:
     lines = ["## Fraction of active units (FAU) of the critic", ""]
     metric = "train/critic_fau"
     panels, rows = [], []
-    for task, task_groups in _by_task(groups).items():
+    for task, task_groups in by_task(groups).items():
         with_fau = {g.label: g.scalars for g in task_groups if any(metric in run for run in g.scalars)}
         if not with_fau:
             continue
@@ -720,95 +482,4 @@ def fau_section(groups: Sequence[Group], out: Path) -> list[str]:
     lines += ["The share of the first critic's hidden ReLU units that are positive on a replay batch of up to "
               "256 transitions, at each evaluation (the paper's plasticity metric), mean ± std over seeds.", "",
               "![critic FAU](critic_fau.png)", ""]
-    return lines + _table(["task", "group", "seeds", "first FAU", "last FAU"], rows) + [""]
-
-
-# -- the report -----------------------------------------------------------------------------------
-def write_report(
-    runs_dir: str | Path,
-    out_dir: str | Path,
-    reps: int = 2000,
-    seed: int = 0,
-    snapshot_frame: int | None = None,
-) -> Path:
-    """Reads every run under ``runs_dir``, writes ``out_dir/report.md`` and its PNG figures; returns the report's path.
-
-    Args:
-        runs_dir: a folder holding run folders (at any depth).
-        out_dir: where ``report.md`` and the figures go (created).
-        reps: bootstrap samples of the IQM intervals.
-        seed: seeds the bootstrap.
-        snapshot_frame: the frame of the replay-buffer quadrants (default: the latest frame every
-            group of the task has a snapshot at).
-
-    Raises:
-        ValueError: if ``runs_dir`` holds no readable run.
-    """
-    runs_dir, out = Path(runs_dir), Path(out_dir)
-    runs, skipped = find_runs(runs_dir)
-    if not runs:
-        reasons = "".join(f"\n  {path}: {why}" for path, why in skipped)
-        raise ValueError(f"no run folder ({CONFIG_FILE} and a CSV or wandb log) under {runs_dir}{reasons}")
-    out.mkdir(parents=True, exist_ok=True)
-    for name in FIGURES:  # a figure of an earlier report whose data is gone must not outlive it
-        (out / f"{name}.png").unlink(missing_ok=True)
-    groups = group_runs(runs)
-    lines = ["# LEAST report", "", f"{len(runs)} runs in {len(groups)} groups, read from `{runs_dir}`.", ""]
-    lines += _table(["task", "group", "seeds", "log", "run folders"], [
-        [g.task, g.label, ", ".join(map(str, g.seeds)), "/".join(sorted({r.source for r in g.runs})),
-         ", ".join(f"`{_relative(r.path, runs_dir)}`" for r in g.runs)] for g in groups]) + [""]
-    if skipped:
-        lines += ["Skipped folders:", ""] + [f"- `{_relative(path, runs_dir)}`: {why}" for path, why in skipped] + [""]
-    lines += learning_curves_section(groups, out)
-    lines += sample_efficiency_section(groups, out)
-    lines += final_scores_section(groups, out, reps, seed)
-    lines += noise_schedule_section(groups, out)
-    lines += least_stats_section(groups, out)
-    lines += quadrants_section(groups, out, snapshot_frame)
-    lines += maze_heatmaps_section(groups, out)
-    lines += fau_section(groups, out)
-    lines += ["## Notes", "",
-              "- Groups: runs with the same algorithm, task and `least.enabled`, and the same value of every "
-              "other config key that differs between that algorithm's runs on that task (seeds, logging, "
-              "devices and checkpoints excepted; LEAST and noise-schedule keys only for LEAST runs).",
-              "- Curves are means over the frames all seeds of a group logged; final scores are the last "
-              "evaluation of each run.",
-              "- wandb offline runs are read from their `.wandb` transaction log (wandb's internal format); "
-              "CSV logs (`logger.backend=csv`) are the reference path.", ""]
-    report = out / "report.md"
-    report.write_text("\n".join(lines))
-    return report
-
-
-def _relative(path: Path, root: Path) -> str:
-    try:
-        return path.relative_to(root).as_posix() or "."
-    except ValueError:
-        return str(path)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """The command line: ``python -m torchrl_least.report RUNS_DIR --out DIR``."""
-    parser = argparse.ArgumentParser(prog="python -m torchrl_least.report", description=__doc__.split("\n\n")[0])
-    parser.add_argument("runs_dir", type=Path, help="folder holding the run folders (any depth)")
-    parser.add_argument("--out", type=Path, default=None, help="output folder (default: RUNS_DIR/report)")
-    parser.add_argument("--bootstrap-reps", type=int, default=2000, help="bootstrap samples of the IQM intervals")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
-    parser.add_argument("--snapshot-frame", type=int, default=None, help="frame of the replay-buffer quadrants")
-    args = parser.parse_args(argv)
-    out = args.out if args.out is not None else args.runs_dir / "report"
-    try:
-        report = write_report(args.runs_dir, out, reps=args.bootstrap_reps, seed=args.seed,
-                              snapshot_frame=args.snapshot_frame)
-    except ValueError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    print(f"[report] wrote {report}")
-    for name in FIGURES:
-        if (out / f"{name}.png").exists():
-            print(f"[report] figure {out / name}.png")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    return lines + table(["task", "group", "seeds", "first FAU", "last FAU"], rows) + [""]
