@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test test-fast lint demo bench bench-recipes clean
+.PHONY: venv test test-fast lint demo bench bench-recipes bench-throughput clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -36,5 +36,9 @@ bench: $(STAMP)
 bench-recipes: $(STAMP)
 	MUJOCO_GL=egl $(PY) benchmarks/recipe_throughput.py
 
+# Ours (LEAST off / on) beside Stable-Baselines3, which the script installs in .venv-sb3 on first use.
+bench-throughput: $(STAMP)
+	MUJOCO_GL=egl $(PY) benchmarks/throughput.py
+
 clean:
-	rm -rf $(VENV)
+	rm -rf $(VENV) .venv-sb3

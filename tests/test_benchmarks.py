@@ -1,0 +1,48 @@
+"""The benchmark scripts' plumbing: their recipe commands are valid configs, the device check runs on CPU.
+
+No timing is asserted here (figures live in benchmarks/README.md); these only keep the scripts
+from rotting between the sessions that run them.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import hydra
+import pytest
+
+from torchrl_least.training import resolve_config
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import sac_device_check  # noqa: E402
+import throughput  # noqa: E402
+
+
+@pytest.mark.parametrize("algorithm", ["td3", "sac", "redq"])
+@pytest.mark.parametrize("least", [False, True])
+def test_throughput_recipe_commands_are_valid_configs(tmp_path, algorithm, least):
+    args = throughput.parse_args(["--train-frames", "400", "--warmup-frames", "1000"])
+    command = throughput.recipe_command(algorithm, least, args, tmp_path / "run", seed=1, threads=1)
+    assert command[1].endswith(f"{algorithm}_least.py")
+    overrides = [item for item in command[2:] if not item.startswith("hydra.")]
+    with hydra.initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base=None):
+        cfg = hydra.compose(algorithm, overrides=overrides)
+    cfg = resolve_config(cfg, algorithm, overrides=overrides)
+    assert cfg.least.enabled is least and cfg.num_threads == 1 and cfg.seed == 1
+    assert cfg.collector.total_frames == 1400 and cfg.optim.batch_size == 256
+
+
+def test_throughput_rejects_bad_arguments():
+    with pytest.raises(SystemExit):
+        throughput.parse_args(["--repeats", "0"])
+    with pytest.raises(SystemExit):
+        throughput.parse_args(["--train-frames", "300", "--frames-per-batch", "200"])
+
+
+def test_sac_device_check_times_both_paths_on_cpu():
+    results = sac_device_check.time_updates("cpu", updates=2, repeats=1, batch_size=32)
+    assert set(results) == {"TorchRL SACLoss", "fused"}
+    assert all(ms > 0 for ms in results.values())
