@@ -210,3 +210,20 @@ def test_drqv2_fau_counts_q1_of_the_encoded_pixels_and_its_snapshot_hook(tmp_pat
     snapshots.update(batch, 12)
     saved = read_snapshot(tmp_path / "least_snapshot_12.npz")
     assert saved["q"].shape == saved["td_error"].shape == (6,) and np.isfinite(saved["td_error"]).all()
+
+
+def test_loss_meter_averages_each_key_over_the_updates_that_had_it():
+    from tensordict import TensorDict
+
+    from torchrl_least.training import LossMeter
+
+    meter = LossMeter()
+    for update in range(6):
+        losses = TensorDict(loss_qvalue=torch.tensor(float(update)))
+        if update % 2 == 1:  # TD3's delayed actor loss
+            losses["loss_actor"] = torch.tensor(10.0 * update)
+        meter.add(losses)
+    # one running sum per key, whatever the window's length
+    assert set(meter.sums) == {"loss_qvalue", "loss_actor"}
+    assert meter.compute() == {"train/loss_qvalue": 2.5, "train/loss_actor": 30.0}
+    assert meter.compute() == {}

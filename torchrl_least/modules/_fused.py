@@ -93,7 +93,11 @@ def _chain_forward(network: nn.Module, prefix: tuple[str, ...], in_keys: list):
             (params[(*key, "weight")], params.get((*key, "bias"))) if activation is None else activation
             for key, activation in steps
         ]
-        if len(leaves_cache) >= 8:  # transient tensordicts (detached or stacked views) come and go
+        if first.grad_fn is not None:
+            # computed parameters (REDQ's concatenated ensemble): new every call, and caching them
+            # would keep their autograd graph alive
+            return plan
+        if len(leaves_cache) >= 8:  # transient tensordicts (detached views) come and go
             leaves_cache.clear()
         leaves_cache[id(params)] = (first, plan)
         return plan

@@ -164,22 +164,31 @@ class LossMeter:
     """Per-key mean of the loss tensordicts of a window of updates, without a sync per update.
 
     Keys may differ between updates (TD3's actor loss comes every ``policy_update_delay``
-    updates): each key is averaged over the updates that had it.
+    updates): each key is averaged over the updates that had it. The sums are added in place
+    into one tensor per key: keeping every update's scalars instead would grow with the window
+    and, through the allocator's fragmentation, leave the process' memory growing too.
     """
 
     def __init__(self) -> None:
-        self.values: dict[str, list[torch.Tensor]] = {}
+        self.sums: dict[str, torch.Tensor] = {}
+        self.counts: dict[str, int] = {}
 
     def add(self, losses: TensorDictBase) -> None:
-        """Keeps one update's (detached) losses."""
+        """Adds one update's (detached) losses."""
         for key, value in losses.items():
-            self.values.setdefault(key, []).append(value)
+            total = self.sums.get(key)
+            if total is None:
+                self.sums[key] = value.detach().to(torch.float64).clone()
+                self.counts[key] = 1
+            else:
+                total.add_(value.detach())
+                self.counts[key] += 1
 
     def compute(self, prefix: str = "train/") -> dict[str, float]:
         """Per-key mean over the window, as floats, then a fresh window (``{}`` if empty)."""
-        means = {key: torch.stack(values).float().mean() for key, values in self.values.items()}
-        self.values = {}
-        return {f"{prefix}{key}": float(value) for key, value in means.items()}
+        means = {f"{prefix}{key}": float(total.mean()) / self.counts[key] for key, total in self.sums.items()}
+        self.sums, self.counts = {}, {}
+        return means
 
 
 class Throughput:
