@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test test-fast lint demo bench bench-recipes bench-throughput clean
+.PHONY: venv test test-fast lint demo bench bench-throughput clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -32,9 +32,6 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/least_overhead.py
-
-bench-recipes: $(STAMP)
-	MUJOCO_GL=egl $(PY) benchmarks/recipe_throughput.py
 
 # Ours (LEAST off / on) beside Stable-Baselines3, which the script installs in .venv-sb3 on first use.
 bench-throughput: $(STAMP)

@@ -17,6 +17,7 @@ Examples::
     python benchmarks/throughput.py                         # the table (builds .venv-sb3 first if needed)
     python benchmarks/throughput.py --repeats 5 --algorithms td3
     python benchmarks/throughput.py --with-redq             # adds our REDQ (LEAST off)
+    python benchmarks/throughput.py --no-sb3 --num-envs 4   # ours only, 4 batched envs
     python benchmarks/throughput.py --multirun --algorithms sac
 """
 
@@ -60,6 +61,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--train-frames", type=int, default=1000, help="measured training frames per run")
     parser.add_argument("--frames-per-batch", type=int, default=200, help="our recipes' collector batch")
     parser.add_argument("--env", default="HalfCheetah-v5")
+    parser.add_argument("--num-envs", type=int, default=1,
+                        help="our recipes' collector.num_envs (batched envs; SB3 always steps one)")
     parser.add_argument("--threads", type=int, default=None,
                         help="torch threads per run (all runs); default: torch's own (one per core)")
     parser.add_argument("--no-sb3", action="store_true", help="skip Stable-Baselines3 (ours only)")
@@ -72,6 +75,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         parser.error(f"--repeats must be >= 1, got {args.repeats}")
     if args.train_frames < args.frames_per_batch or args.train_frames % args.frames_per_batch:
         parser.error("--train-frames must be a positive multiple of --frames-per-batch")
+    if args.num_envs < 1 or args.frames_per_batch % args.num_envs:
+        parser.error("--num-envs must be >= 1 and divide --frames-per-batch")
     if args.warmup_frames % args.frames_per_batch:
         parser.error("--warmup-frames must be a multiple of --frames-per-batch")
     return args
@@ -129,6 +134,7 @@ def recipe_command(algorithm: str, least: bool, args: argparse.Namespace, log_di
         f"collector.total_frames={args.warmup_frames + args.train_frames}",
         f"collector.init_random_frames={args.warmup_frames}",
         f"collector.frames_per_batch={args.frames_per_batch}",
+        f"collector.num_envs={getattr(args, 'num_envs', 1)}",
         "optim.utd_ratio=1.0",
         "optim.batch_size=256",
         f"least.enabled={str(least).lower()}",
@@ -198,7 +204,8 @@ def table(args: argparse.Namespace) -> None:
                       f"peak RSS {run.peak_rss_mib:6.0f} MiB", flush=True)
 
     threads = args.threads if args.threads is not None else "torch default"
-    print(f"\n{machine()}; {args.env}, UTD 1, batch 256, 256-256, one env, {args.warmup_frames} warm-up + "
+    envs = "one env" if args.num_envs == 1 else f"{args.num_envs} envs (ours), one (SB3)"
+    print(f"\n{machine()}; {args.env}, UTD 1, batch 256, 256-256, {envs}, {args.warmup_frames} warm-up + "
           f"{args.train_frames} training frames per run, threads: {threads}, median of {args.repeats}\n")
     print("| run | frames/s (median) | × fastest peer | LEAST on / off | peak RSS (MiB) | runs |")
     print("|---|---|---|---|---|---|")

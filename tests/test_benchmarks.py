@@ -17,8 +17,8 @@ from torchrl_least.training import resolve_config
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-import sac_device_check  # noqa: E402
 import throughput  # noqa: E402
+import update_device_check  # noqa: E402
 
 
 @pytest.mark.parametrize("algorithm", ["td3", "sac", "redq"])
@@ -42,7 +42,8 @@ def test_throughput_rejects_bad_arguments():
         throughput.parse_args(["--train-frames", "300", "--frames-per-batch", "200"])
 
 
-def test_sac_device_check_times_both_paths_on_cpu():
-    results = sac_device_check.time_updates("cpu", updates=2, repeats=1, batch_size=32)
-    assert set(results) == {"TorchRL SACLoss", "fused"}
+@pytest.mark.parametrize("algorithm", ["td3", "sac", "redq"])
+def test_update_device_check_times_both_paths_on_cpu(algorithm):
+    results = update_device_check.time_updates(algorithm, "cpu", updates=2, repeats=1, batch_size=32)
+    assert set(results) == {"TorchRL", "fused"}
     assert all(ms > 0 for ms in results.values())

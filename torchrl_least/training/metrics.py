@@ -198,7 +198,7 @@ class Throughput:
     phase (``None`` drops it). ``time/fps`` is the window's frames over its collect + train time;
     :meth:`summary` gives ``time/training_fps`` over the training phase (batches the policy
     collected and updates followed: the random warm-up excluded), the figure
-    ``benchmarks/recipe_throughput.py`` reads.
+    ``benchmarks/throughput.py`` reads.
     """
 
     def __init__(self) -> None:
