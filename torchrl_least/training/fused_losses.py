@@ -11,7 +11,9 @@ they give the same losses and gradients (to float rounding; ``tests/test_fused_l
 
 Everything stateful stays in the TorchRL loss module: optimisers, ``SoftUpdate``, checkpoints,
 ``LEASTValueHook.from_loss`` and ``make_value_estimator`` work on it unchanged. A fused loss is
-a view that evaluates it faster.
+a view that evaluates it faster. Unlike TorchRL's losses it does not write the ``"td_error"``
+priority back into the sampled batch: the recipes' replay is uniform (prioritized replay needs
+torchrl's C++ extension, which does not load against the pinned torch).
 
 Example:
     >>> import torch
@@ -59,9 +61,8 @@ def _check_common(loss_module: LossModule) -> None:
         raise _NotFusable(f"reduction={loss_module.reduction!r} (only 'mean')")
     if not isinstance(loss_module.value_estimator, TD0Estimator):
         raise _NotFusable(f"value estimator {type(loss_module.value_estimator).__name__} (only TD0)")
-    if loss_module.qvalue_network.in_keys != ["action", "observation"] and set(
-        loss_module.qvalue_network.in_keys
-    ) != {"action", "observation"}:
+    in_keys = loss_module.qvalue_network.in_keys
+    if len(in_keys) != 2 or set(in_keys) != {"action", "observation"}:
         raise _NotFusable(f"critic in_keys {loss_module.qvalue_network.in_keys} (expected action and observation)")
 
 
