@@ -1,0 +1,14 @@
+- env.name=pointmaze-medium
+- collector.total_frames=30000
+- collector.init_random_frames=2000
+- collector.frames_per_batch=500
+- least.start_frames=10000
+- least.init_episodes=40
+- logger.eval_every=2000
+- logger.eval_episodes=10
+- logger.log_every=1
+- logger.snapshot_frames=[20000]
+- checkpoint.every=10000
+- num_threads=1
+- seed=2
+- least.enabled=False
