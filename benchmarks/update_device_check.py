@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import itertools
 import statistics
 import sys
 import time
@@ -73,7 +74,7 @@ def time_updates(algorithm: str, device: str, updates: int, repeats: int, batch_
                 loss, make_adam(loss_module.qvalue_network_params, cfg.optim.lr, cfg),
                 make_adam(loss_module.actor_network_params, cfg.optim.lr, cfg), target_updater,
             )
-            counter = iter(range(10**9))
+            counter = itertools.count(1)  # the recipe's update counter: actor on every second update
 
             def update(sampled, step=step, counter=counter):
                 return step(sampled, next(counter) % cfg.optim.policy_update_delay == 0)
