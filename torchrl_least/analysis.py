@@ -25,9 +25,11 @@ from pathlib import Path
 import numpy as np
 
 __all__ = [
+    "CLIP_MODES",
     "QUADRANTS",
     "REFERENCE_SCORES",
     "IQMEstimate",
+    "SelfCuts",
     "aligned_curves",
     "frames_to_reach",
     "get_pyplot",
@@ -45,6 +47,7 @@ __all__ = [
     "read_wandb_scalars",
     "sample_efficiency",
     "save_figure",
+    "self_cuts",
 ]
 
 REFERENCE_SCORES: Mapping[str, tuple[float, float]] = {
@@ -546,3 +549,108 @@ def quadrant_fractions(q, td_error, q_split: float | None = None, td_split: floa
     high_g = td_error >= (td_error.mean() if td_split is None else td_split)
     counts = np.array([(~high_q & ~high_g).sum(), (~high_q & high_g).sum(), (high_q & ~high_g).sum(), (high_q & high_g).sum()])
     return counts / q.size
+
+
+CLIP_MODES = ("column", "median_fraction", "none")
+"""Bounds of τ in :func:`self_cuts`: the column's ``[min, max]`` of ``B_Q`` (DESIGN §3, the
+recipes' rule), Appendix B's alternative ``[0.25, 0.75] × median`` (for ε ≥ 0), or none."""
+
+
+@dataclass(frozen=True)
+class SelfCuts:
+    """Where the stop rule would cut the episodes of a reflection set (:func:`self_cuts`)."""
+
+    first_cut: np.ndarray
+    """``(K,)`` first step each episode would be cut at, -1 where it never would be."""
+    omega_above_one: np.ndarray
+    """``(K,)`` whether ω > 1 (G below ``omega_scale`` × the column's median G) at that cut."""
+    q_below_center: np.ndarray
+    """``(K,)`` whether the episode's Q̂ was already below the column's center ε at that cut."""
+
+    def cut_fraction(self, before: int | None = None) -> float:
+        """Share of the episodes cut at all (``before=None``) or at a step ``< before``."""
+        cut = self.first_cut >= 0
+        if before is not None:
+            cut &= self.first_cut < before
+        return float(cut.mean())
+
+
+def self_cuts(
+    q_history,
+    td_error_history,
+    lengths,
+    *,
+    omega_scale: float = 0.5,
+    statistic: str = "median",
+    use_td_weight: bool = True,
+    clip: str = "column",
+) -> SelfCuts:
+    """Replay LEAST's stop rule on the episodes of a reflection set against that set's own thresholds.
+
+    A diagnostic of how aggressive the rule is on the data it is calibrated on: at step ``i`` of
+    stored episode ``k`` it compares Q̂ ``q_history[k, i]`` with τ_i computed, as
+    :class:`~torchrl_least.LEAST` does, from the whole set's column statistics and the
+    episode's own TD error ``td_error_history[k, i]``. A rule that cuts a large share of
+    the episodes that define "typical" cuts far more than the paper's "unpromising" ones.
+    Each episode takes part in its own statistics (with ``K`` = 150 that moves a median by at
+    most one rank).
+
+    Args:
+        q_history, td_error_history: ``(K, L)`` histories ``B_Q`` and ``B_G`` (entries at or
+            after an episode's length are ignored).
+        lengths: ``(K,)`` episode lengths.
+        omega_scale, statistic, use_td_weight: as in :class:`~torchrl_least.LEAST`.
+        clip: one of :data:`CLIP_MODES`.
+
+    Examples:
+        >>> import numpy as np
+        >>> q = np.array([[1.0, 5.0], [2.0, 6.0], [3.0, 1.0]])
+        >>> cuts = self_cuts(q, np.ones_like(q), np.array([2, 2, 2]), use_td_weight=False)
+        >>> cuts.first_cut.tolist()  # τ = the lower medians (2, 5): episode 0 at step 0, 2 at step 1
+        [0, -1, 1]
+    """
+    from torchrl_least.functional import (
+        STATISTICS,
+        column_summary,
+        loss_ratio_weight,
+        stop_decision,
+        stop_threshold,
+    )
+
+    if clip not in CLIP_MODES:
+        raise ValueError(f"clip must be one of {CLIP_MODES}, got {clip!r}")
+    if statistic not in STATISTICS:
+        raise ValueError(f"statistic must be one of {STATISTICS}, got {statistic!r}")
+    q = np.asarray(q_history, dtype=np.float64)
+    td_error = np.asarray(td_error_history, dtype=np.float64)
+    lengths = np.asarray(lengths)
+    if q.ndim != 2 or td_error.shape != q.shape:
+        raise ValueError(f"q_history and td_error_history must be (K, L) arrays of one shape, got {q.shape} and {td_error.shape}")
+    if lengths.shape != (q.shape[0],):
+        raise ValueError(f"lengths must have shape ({q.shape[0]},), got {lengths.shape}")
+    valid = np.arange(q.shape[1])[None, :] < lengths[:, None]
+    td_error = np.where(valid, td_error, np.nan)  # B_G keeps no value past an episode's end
+    q_center, q_min, q_max = column_summary(q, statistic)
+    td_center = column_summary(td_error, statistic)[0]
+    omega = loss_ratio_weight(td_center[None, :], td_error, omega_scale)
+    bounds = {
+        "column": (q_min, q_max),
+        "median_fraction": (0.25 * q_center, 0.75 * q_center),
+        "none": (None, None),
+    }[clip]
+    if bounds[0] is not None:
+        bounds = tuple(np.broadcast_to(bound[None, :], q.shape) for bound in bounds)
+    threshold = stop_threshold(
+        np.broadcast_to(q_center[None, :], q.shape), omega if use_td_weight else None, *bounds
+    )
+    with np.errstate(invalid="ignore"):
+        cut = stop_decision(q, threshold) & valid
+    rows = np.arange(q.shape[0])
+    first = np.where(cut.any(axis=1), cut.argmax(axis=1), -1)
+    at = np.maximum(first, 0)
+    hit = first >= 0
+    return SelfCuts(
+        first_cut=first,
+        omega_above_one=hit & (omega[rows, at] > 1),
+        q_below_center=hit & (q[rows, at] < q_center[at]),
+    )

@@ -1,0 +1,89 @@
+"""How many of its own reference episodes would LEAST's stop rule cut? (results/README.md, §2)
+
+For each TD3+LEAST run folder given, take the reflection set at LEAST's start (the checkpoint
+at ``least.start_frames``, whose active set holds only episodes played before any cut), and
+replay the stop rule on those episodes against the set's own thresholds
+(:func:`torchrl_least.analysis.self_cuts`), for the rule as specified and for three variants.
+The active set is saved once as ``reflection_set_<frame>.npz`` in the run folder (checkpoints
+are not committed), so the table can be rebuilt from the repository alone:
+
+    .venv/bin/python results/diagnose_stop_rule.py results/hopper_td3/seeds_0_1_2/{1,3,5}
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from torchrl_least.analysis import self_cuts
+from torchrl_least.reflection_set import ReflectionSet
+from torchrl_least.training.checkpoint import load_checkpoint
+
+VARIANTS = (
+    ("as specified: τ = ω·ε clipped to [min, max] of B_Q", {}),
+    ("τ = ω·ε clipped to [0.25, 0.75] × ε (Appendix B's alternative)", {"clip": "median_fraction"}),
+    ("τ = ω·ε, no clip", {"clip": "none"}),
+    ("Q-only: τ = ε (Eq. 1)", {"use_td_weight": False}),
+)
+
+
+def active_set(run: Path, frame: int) -> dict[str, np.ndarray]:
+    """``q``, ``td_error`` and ``lengths`` of the active reflection set at ``frame`` (cached as npz)."""
+    cache = run / f"reflection_set_{frame}.npz"
+    if cache.exists():
+        with np.load(cache) as data:
+            return dict(data)
+    checkpoint = load_checkpoint(run / "checkpoints" / f"ckpt_{frame:010d}.pt")
+    state = checkpoint["state_dicts"]["least"]
+    prefix = "reflection_set."
+    history = state[prefix + "history"]
+    reflection_set = ReflectionSet(history.shape[1], history.shape[2], int(checkpoint["config"]["least"]["init_episodes"]))
+    reflection_set.load_state_dict({key[len(prefix) :]: value for key, value in state.items() if key.startswith(prefix)})
+    rows = reflection_set.active_rows()
+    arrays = {
+        "q": reflection_set.q_history[rows].numpy(),
+        "td_error": reflection_set.td_error_history[rows].numpy(),
+        "lengths": reflection_set.episode_lengths[rows].numpy(),
+    }
+    np.savez_compressed(cache, **arrays)
+    return arrays
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", type=Path, help="TD3+LEAST run folders (with config.yaml)")
+    args = parser.parse_args()
+    rows = {name: [] for name, _ in VARIANTS}
+    sizes = []
+    for run in args.runs:
+        least = yaml.safe_load((run / "config.yaml").read_text())["least"]
+        data = active_set(run, int(least["start_frames"]))
+        sizes.append((len(data["lengths"]), float(data["lengths"].mean())))
+        for name, options in VARIANTS:
+            cuts = self_cuts(
+                data["q"], data["td_error"], data["lengths"],
+                omega_scale=least["omega_scale"], statistic=least["statistic"], **options,
+            )
+            hit = cuts.first_cut >= 0
+            rows[name].append((
+                cuts.cut_fraction(before=least["early_step"]),
+                cuts.cut_fraction(before=1),
+                float(np.median(cuts.first_cut[hit])) if hit.any() else float("nan"),
+                float(cuts.omega_above_one[hit].mean()) if hit.any() else float("nan"),
+                float(cuts.q_below_center[hit].mean()) if hit.any() else float("nan"),
+            ))
+    print(f"{len(args.runs)} runs; active set: {', '.join(f'{k} episodes (mean length {m:.0f})' for k, m in sizes)}\n")
+    print("| rule | cut before `early_step` | cut at step 0 | median first-cut step | cuts with ω > 1 | cuts with Q̂ < ε |")
+    print("|---|---|---|---|---|---|")
+    for name, values in rows.items():
+        values = np.array(values)
+        mean, std = np.nanmean(values, axis=0), np.nanstd(values, axis=0)
+        cells = [f"{mean[0]:.2f} ± {std[0]:.2f}", f"{mean[1]:.2f}", f"{mean[2]:.0f}", f"{mean[3]:.2f}", f"{mean[4]:.2f}"]
+        print(f"| {name} | " + " | ".join(cells) + " |")
+
+
+if __name__ == "__main__":
+    main()
