@@ -95,3 +95,35 @@ def test_self_cuts_rejects_bad_input():
         self_cuts(q, q[:, :1], np.ones(3, dtype=int))
     with pytest.raises(ValueError, match="lengths must have shape"):
         self_cuts(q, q, np.ones(2, dtype=int))
+
+
+def test_diagnose_stop_rule_script_extracts_the_active_set_and_tabulates(tmp_path, monkeypatch, capsys):
+    import importlib.util
+    from pathlib import Path
+
+    import yaml
+
+    from torchrl_least.training.checkpoint import save_checkpoint
+
+    script = Path(__file__).resolve().parents[1] / "results" / "diagnose_stop_rule.py"
+    spec = importlib.util.spec_from_file_location("diagnose_stop_rule", script)
+    diagnose = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(diagnose)
+
+    rs, q, td_error, lengths = _stored_set(seed=3)
+    least = {"start_frames": 500, "omega_scale": 0.5, "statistic": "median", "early_step": 3, "init_episodes": 12}
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "config.yaml").write_text(yaml.safe_dump({"least": least}))
+    state = {f"reflection_set.{key}": value for key, value in rs.state_dict().items()}
+    save_checkpoint({"state_dicts": {"least": state}, "config": {"least": least}}, run / "checkpoints" / "ckpt_0000000500.pt")
+
+    monkeypatch.setattr("sys.argv", ["diagnose_stop_rule.py", str(run)])
+    diagnose.main()
+    table = capsys.readouterr().out
+    cached = np.load(run / "reflection_set_500.npz")
+    np.testing.assert_array_equal(cached["q"], q)
+    np.testing.assert_array_equal(cached["lengths"], lengths)
+    expected = self_cuts(q, td_error, lengths).cut_fraction(before=3)
+    assert f"| {diagnose.VARIANTS[0][0]} | {expected:.2f} ± 0.00 |" in table
+    assert len([line for line in table.splitlines() if line.startswith("| ")]) == 1 + len(diagnose.VARIANTS)
