@@ -75,7 +75,8 @@ def main() -> None:
                 float(cuts.omega_above_one[hit].mean()) if hit.any() else float("nan"),
                 float(cuts.q_below_center[hit].mean()) if hit.any() else float("nan"),
             ))
-    print(f"{len(args.runs)} runs; active set: {', '.join(f'{k} episodes (mean length {m:.0f})' for k, m in sizes)}\n")
+    print(f"{len(args.runs)} runs; active set: {', '.join(f'{k} episodes (mean length {m:.0f})' for k, m in sizes)}.")
+    print("Share of the active set's episodes the rule would cut; each cell is the mean over runs.\n")
     print("| rule | cut before `early_step` | cut at step 0 | median first-cut step | cuts with ω > 1 | cuts with Q̂ < ε |")
     print("|---|---|---|---|---|---|")
     for name, values in rows.items():
