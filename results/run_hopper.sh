@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Experiment 2 of results/README.md: TD3 vs TD3+LEAST on Hopper-v5, 300k frames, LEAST's start at
 # 100k, two jobs at a time (one thread each). One multirun per seed list, each in its own folder:
-#   results/run_hopper.sh 0,1,2    # the three seeds of results/README.md (~2.6 h)
+#   results/run_hopper.sh 0,1,2    # the three seeds of results/README.md (~2.5 h)
 #   results/run_hopper.sh 0        # or one seed at a time
 # A job cut off (session end, crash) continues from its last checkpoint (every 25k frames, replay
 # buffer included, so the resumed run trains on the same data it would have had):

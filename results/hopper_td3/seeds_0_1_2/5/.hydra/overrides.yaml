@@ -1,0 +1,11 @@
+- env.name=Hopper-v5
+- collector.total_frames=300000
+- least.start_frames=100000
+- logger.eval_every=20000
+- logger.eval_episodes=5
+- logger.snapshot_frames=[200000]
+- checkpoint.every=25000
+- checkpoint.save_buffer=True
+- num_threads=1
+- seed=2
+- least.enabled=True
