@@ -81,6 +81,11 @@ def test_self_cuts_clip_modes_and_cut_reasons():
     assert cuts.q_below_center.tolist() == [True, False, False, False, False]
     # Appendix B's bounds [0.75, 2.25]: episode 3's τ = 2.25 < 4 no longer cuts it
     assert self_cuts(q, td_error, lengths, clip="median_fraction").first_cut.tolist() == [0, -1, -1, -1, -1]
+    # negative rewards: ε = -3, the bounds mirror to [-12, -4], below ε: τ = ε/ω = -6 for G at the
+    # median and -0.6 → -4 for episode 3, so no Q̂ in [-5, -1] is cut (unmirrored bounds
+    # [-0.75, -2.25] would put every τ at -2.25, above ε, and cut the three lowest)
+    mirrored = self_cuts(-q, td_error, lengths, clip="median_fraction")
+    assert mirrored.first_cut.tolist() == [-1, -1, -1, -1, -1]
     # no clip: τ = 15 for episode 3, 1.5 for the rest
     assert self_cuts(q, td_error, lengths, clip="none").first_cut.tolist() == [0, -1, -1, 0, -1]
 

@@ -553,7 +553,8 @@ def quadrant_fractions(q, td_error, q_split: float | None = None, td_split: floa
 
 CLIP_MODES = ("column", "median_fraction", "none")
 """Bounds of τ in :func:`self_cuts`: the column's ``[min, max]`` of ``B_Q`` (DESIGN §3, the
-recipes' rule), Appendix B's alternative ``[0.25, 0.75] × median`` (for ε ≥ 0), or none."""
+recipes' rule), Appendix B's alternative ``[0.25, 0.75] × median`` (for ε ≥ 0; ``[ε/0.25, ε/0.75]``
+for ε < 0, mirrored as Eq. 2 mirrors ω, so the bounds stay below ε), or none."""
 
 
 @dataclass(frozen=True)
@@ -635,7 +636,11 @@ def self_cuts(
     omega = loss_ratio_weight(td_center[None, :], td_error, omega_scale)
     bounds = {
         "column": (q_min, q_max),
-        "median_fraction": (0.25 * q_center, 0.75 * q_center),
+        # ε < 0 mirrors the bounds as Eq. 2 mirrors ω (ε/ω): τ stays below ε either way
+        "median_fraction": (
+            np.where(q_center >= 0, 0.25 * q_center, q_center / 0.25),
+            np.where(q_center >= 0, 0.75 * q_center, q_center / 0.75),
+        ),
         "none": (None, None),
     }[clip]
     if bounds[0] is not None:
