@@ -66,6 +66,8 @@ def main(cfg: DictConfig) -> None:
     least = make_least(cfg, agent.loss)
     if least is not None:
         train_env.append_transform(least)
+        # LEAST: a shadow view on the eval env flags the episodes the rule would cut now, never cutting them
+        eval_env.append_transform(least.shadow_view())
     # LEAST: σ* = DrQ-v2's std schedule, raised with the stop rate β (σ = σ* without LEAST: vanilla DrQ-v2).
     noise = make_noise(cfg, action_spec)
     policy = make_policy(agent, noise)

@@ -121,6 +121,8 @@ def main(cfg: DictConfig) -> None:
     least = make_least(cfg, loss_module)
     if least is not None:
         train_env.append_transform(least)
+        # LEAST: a shadow view on the eval env flags the episodes the rule would cut now, never cutting them
+        eval_env.append_transform(least.shadow_view())
     # LEAST: extra Gaussian action noise, σ* = 0, raised with the stop rate β (zero without LEAST).
     noise = make_noise(cfg, action_spec, device)
     policy = TensorDictSequential(actor, noise)

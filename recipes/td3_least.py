@@ -131,6 +131,8 @@ def main(cfg: DictConfig) -> None:
     least = make_least(cfg, loss_module)
     if least is not None:
         train_env.append_transform(least)
+        # LEAST: a shadow view on the eval env flags the episodes the rule would cut now, never cutting them
+        eval_env.append_transform(least.shadow_view())
     # LEAST: Gaussian exploration whose σ rises with the stop rate β (σ = σ* = 0.1 without LEAST: vanilla TD3).
     noise = make_noise(cfg, action_spec, device)
     policy = TensorDictSequential(actor, noise)

@@ -70,6 +70,55 @@ def test_stop_threshold_nan_bounds_or_zero_weight():
     assert F.stop_threshold(np.array([-1.0]), np.array([0.0]), np.array([-3.0]), np.array([2.0]))[0] == -3.0
 
 
+def test_band_on_hand_made_values_both_signs_zero_and_the_edges():
+    band = (0.25, 0.75)
+    # ε ≥ 0: τ = ω̃·ε with ω̃ = clip(ω, 0.25, 0.75)
+    eps = np.array([4.0, 4.0, 4.0, 4.0, 4.0, 0.0, 0.0])
+    omega = np.array([0.1, 0.25, 0.5, 0.75, 3.0, 0.1, 3.0])
+    np.testing.assert_allclose(F.stop_threshold(eps, omega, omega_band=band), [1.0, 1.0, 2.0, 3.0, 3.0, 0.0, 0.0])
+    # ε < 0 mirrors: τ = ε/ω̃ ∈ [ε/0.25, ε/0.75], always below ε
+    neg = -eps[:5]
+    np.testing.assert_allclose(F.stop_threshold(neg, omega[:5], omega_band=band), [-16.0, -16.0, -8.0, -16 / 3, -16 / 3])
+    # exactly at each edge ω is unchanged, so the band and no clip agree
+    for edge in band:
+        assert F.stop_threshold(np.array([4.0]), np.array([edge]), omega_band=band)[0] == 4.0 * edge
+        assert F.stop_threshold(np.array([-4.0]), np.array([edge]), omega_band=band)[0] == -4.0 / edge
+    # NaN stays NaN; Q-only (omega=None) ignores the band
+    assert np.isnan(F.stop_threshold(np.array([np.nan]), np.array([0.5]), omega_band=band)).all()
+    assert np.isnan(F.stop_threshold(np.array([1.0]), np.array([np.nan]), omega_band=band)).all()
+    np.testing.assert_array_equal(F.stop_threshold(eps, None, omega_band=band), eps)
+
+
+def test_band_never_cuts_at_the_median_and_column_clip_can():
+    # The failure of the first version: a familiar transition (small G, ω > 1) lifts τ above ε.
+    eps, q_min, q_max = np.array([10.0]), np.array([2.0]), np.array([20.0])
+    td_center, td_error = np.array([1.0]), np.array([0.1])  # ω = 0.5 · 1 / 0.1 = 5
+    q_hat = np.array([9.9])  # 1 % below the median
+    kwargs = dict(omega_scale=0.5, use_td_weight=True)
+    column = F.rule_threshold(eps, q_min, q_max, td_center, td_error, clip="column", **kwargs)
+    band = F.rule_threshold(eps, q_min, q_max, td_center, td_error, clip="band", **kwargs)
+    assert column[0] == 20.0 and F.stop_decision(q_hat, column)[0]
+    assert band[0] == 7.5 and not F.stop_decision(q_hat, band)[0]
+    assert F.rule_threshold(eps, q_min, q_max, td_center, td_error, clip="none", **kwargs)[0] == 50.0
+    # Q-only is τ = ε whatever the clip but the column's (which bounds ε by the column's range anyway)
+    assert F.rule_threshold(eps, q_min, q_max, td_center, td_error, clip="band", use_td_weight=False)[0] == 10.0
+
+
+@pytest.mark.parametrize("band, match", [
+    ((0.0, 0.75), r"omega_band must lie in \(0, inf\)"), ((0.25, math.inf), r"\(0, inf\)"),
+    ((-1.0, 0.5), r"\(0, inf\)"), ((0.8, 0.5), "low <= high"), ((0.5,), "pair"), ("ab", "pair"),
+    (None, "pair"),
+])
+def test_check_omega_band_rejects_bad_bands(band, match):
+    with pytest.raises(ValueError, match=match):
+        F.check_omega_band(band)
+
+
+def test_rule_threshold_rejects_an_unknown_clip():
+    with pytest.raises(ValueError, match="clip must be one of"):
+        F.rule_threshold(np.ones(1), np.ones(1), np.ones(1), np.ones(1), np.ones(1), clip="median_fraction")
+
+
 def test_stop_decision_never_stops_on_nan_or_inf():
     q = np.array([0.0, np.nan, -np.inf, 0.0])
     threshold = np.array([1.0, 1.0, 1.0, np.nan])

@@ -24,11 +24,12 @@ class NumpyLEAST:
     """A plain re-implementation of DESIGN §3, one env at a time, in float32."""
 
     def __init__(self, *, start_frames, init_episodes, max_episodes, omega_scale, statistic,
-                 use_td_weight, clip_threshold, entropy_gamma, entropy_every, resize_step,
-                 noise_window, early_step, entropy_bins=32):
+                 use_td_weight, clip, entropy_gamma, entropy_every, resize_step,
+                 noise_window, early_step, omega_band=(0.25, 0.75), entropy_bins=32):
         self.__dict__.update(locals())
         self.q_episodes: list[np.ndarray] = []  # oldest first, each (L,)
         self.td_episodes: list[np.ndarray] = []
+        self.returns: list[float] = []
         self.active_size = init_episodes
         self.frames = 0
         self.next_entropy_frame = entropy_every
@@ -57,27 +58,29 @@ class NumpyLEAST:
         if self.use_td_weight:
             td_center = self._center(td_active[:, step])
             omega = np.float32(self.omega_scale) * td_center / np.maximum(td, np.float32(1e-8))
+            if self.clip == "band":  # DESIGN §3 step 4: ω clipped to the band, then Eq. 2
+                omega = np.float32(min(max(omega, self.omega_band[0]), self.omega_band[1]))
             tau = omega * eps if eps >= 0 else eps / omega
         else:
             tau = eps
-        if self.clip_threshold:
+        if self.clip == "column":
             column = q_active[:, step]
             column = column[~np.isnan(column)]
             tau = min(max(tau, column.min()), column.max())
         return np.float32(tau)
 
     def push(self, episodes):
-        """episodes: list of (q_trace, td_trace, length, early) in env order."""
+        """episodes: list of (q_trace, td_trace, length, early, return) in env order."""
         stored = self.q_episodes[-self.max_episodes:]
         new_real = []
-        for q_trace, _, length, _ in episodes:
+        for q_trace, _, length, _, _ in episodes:
             real = np.full(L, np.nan, np.float32)
             real[:length] = q_trace[:length]
             new_real.append(real)
         pool = np.array(stored + new_real) if stored or new_real else np.zeros((0, L))
         with np.errstate(all="ignore"):
             col_min = np.where(np.isnan(pool).all(0), np.nan, np.nanmin(np.where(np.isnan(pool), np.inf, pool), 0))
-        for (_, td_trace, length, early), real in zip(episodes, new_real):
+        for (_, td_trace, length, early, episode_return), real in zip(episodes, new_real):
             filled = real.copy()
             filled[length:] = col_min[length:]
             td = np.full(L, np.nan, np.float32)
@@ -85,8 +88,10 @@ class NumpyLEAST:
             self.q_episodes.append(filled.astype(np.float32))
             self.td_episodes.append(td)
             self.early_flags.append(early)
+            self.returns.append(episode_return)
         self.q_episodes = self.q_episodes[-self.max_episodes:]
         self.td_episodes = self.td_episodes[-self.max_episodes:]
+        self.returns = self.returns[-self.max_episodes:]
 
     def after_step(self, num_envs):
         self.frames += num_envs
@@ -121,9 +126,11 @@ def drive(transform, reference, q_stream, td_stream, terminate_stream):
     transform._reset(None, _reset_td(num_envs, step_count))
     traces_q = np.full((num_envs, L), np.nan, np.float32)
     traces_td = np.full((num_envs, L), np.nan, np.float32)
+    return_sums = np.zeros(num_envs)
     out = {k: np.zeros((steps_total, num_envs), dtype) for k, dtype in
            [("stop", bool), ("ref_stop", bool), ("thr", np.float32), ("ref_thr", np.float32),
-            ("rate", np.float32), ("ref_rate", np.float32)]}
+            ("rate", np.float32), ("ref_rate", np.float32), ("step", np.int64), ("would", bool),
+            ("done", bool)]}
     for t in range(steps_total):
         next_count = step_count + 1
         terminated = torch.from_numpy(terminate_stream[t]).view(num_envs, 1)
@@ -136,6 +143,7 @@ def drive(transform, reference, q_stream, td_stream, terminate_stream):
                 "done": terminated | truncated,
                 LEAST_KEYS.q: torch.from_numpy(q_stream[t]).view(num_envs, 1),
                 LEAST_KEYS.td_error: torch.from_numpy(td_stream[t]).view(num_envs, 1),
+                "reward": torch.from_numpy(_reward(t, num_envs)).view(num_envs, 1),
             },
             batch_size=[num_envs],
         )
@@ -143,6 +151,10 @@ def drive(transform, reference, q_stream, td_stream, terminate_stream):
         out["stop"][t] = next_td[LEAST_KEYS.stopped].squeeze(-1).numpy()
         out["thr"][t] = next_td[LEAST_KEYS.threshold].squeeze(-1).numpy()
         out["rate"][t] = next_td[LEAST_KEYS.stop_rate].squeeze(-1).numpy()
+        out["step"][t] = step_count.squeeze(-1).numpy()
+        out["done"][t] = next_td["done"].squeeze(-1).numpy()
+        if transform.shadow:
+            out["would"][t] = next_td[LEAST_KEYS.would_stop].squeeze(-1).numpy()
         assert not (next_td["terminated"] & ~terminated).any(), "LEAST must never set terminated"
 
         finished = []
@@ -152,12 +164,14 @@ def drive(transform, reference, q_stream, td_stream, terminate_stream):
             finite = np.isfinite(q) and np.isfinite(td)
             traces_q[b, i] = q if finite else np.nan
             traces_td[b, i] = td if finite else np.nan
+            return_sums[b] += _reward(t, num_envs)[b]
             tau = reference.threshold(i, traces_q[b, i], traces_td[b, i])
             stop = bool(np.isfinite(tau) and finite and q < tau)
             out["ref_thr"][t, b], out["ref_stop"][t, b] = tau, stop
             if stop or bool(terminated[b]) or i + 1 >= L:
-                finished.append((traces_q[b].copy(), traces_td[b].copy(), i + 1, stop and i < reference.early_step))
-                traces_q[b], traces_td[b] = np.nan, np.nan
+                finished.append((traces_q[b].copy(), traces_td[b].copy(), i + 1, stop and i < reference.early_step,
+                                 return_sums[b]))
+                traces_q[b], traces_td[b], return_sums[b] = np.nan, np.nan, 0.0
         if finished:
             reference.push(finished)
         reference.after_step(num_envs)
@@ -169,6 +183,11 @@ def drive(transform, reference, q_stream, td_stream, terminate_stream):
             reset_td = _reset_td(num_envs, step_count)
             transform._reset(TensorDict({"_reset": done}, [num_envs]), reset_td)
     return out
+
+
+def _reward(t, num_envs):
+    """A deterministic reward stream: float32, different per env and step."""
+    return (np.sin(0.1 * t + np.arange(num_envs)) + 0.5).astype(np.float32)
 
 
 def _reset_td(num_envs, step_count):
@@ -188,17 +207,17 @@ def make_stream(seed, steps_total=900, num_envs=3, nonfinite=False):
     return q, td, terminate
 
 
-SWITCHES = list(itertools.product(["median", "mean"], [True, False], [True, False], [None, 0.05]))
+SWITCHES = list(itertools.product(["median", "mean"], [True, False], ["band", "column", "none"], [None, 0.05]))
 
 
-@pytest.mark.parametrize("statistic, use_td_weight, clip_threshold, entropy_gamma", SWITCHES)
-def test_decisions_match_numpy_reference(statistic, use_td_weight, clip_threshold, entropy_gamma):
+@pytest.mark.parametrize("statistic, use_td_weight, clip, entropy_gamma", SWITCHES)
+def test_decisions_match_numpy_reference(statistic, use_td_weight, clip, entropy_gamma):
     config = dict(start_frames=60, init_episodes=5, max_episodes=12, omega_scale=0.7, statistic=statistic,
-                  use_td_weight=use_td_weight, clip_threshold=clip_threshold, entropy_gamma=entropy_gamma,
+                  use_td_weight=use_td_weight, clip=clip, entropy_gamma=entropy_gamma,
                   entropy_every=30, resize_step=2, noise_window=7, early_step=8)
     transform = LEAST(None, max_episode_steps=L, **config)
     reference = NumpyLEAST(**config)
-    q, td, terminate = make_stream(seed=SWITCHES.index((statistic, use_td_weight, clip_threshold, entropy_gamma)))
+    q, td, terminate = make_stream(seed=SWITCHES.index((statistic, use_td_weight, clip, entropy_gamma)))
     out = drive(transform, reference, q, td, terminate)
     np.testing.assert_array_equal(out["stop"], out["ref_stop"])
     np.testing.assert_allclose(out["thr"], out["ref_thr"], rtol=1e-5, atol=1e-6, equal_nan=True)
@@ -208,13 +227,20 @@ def test_decisions_match_numpy_reference(statistic, use_td_weight, clip_threshol
     assert out["rate"].max() > 0
     assert transform.num_cuts == out["stop"].sum()
     assert transform.reflection_set.active_size == reference.active_size
+    # every stored episode's return beside its trace, newest first
+    rs = transform.reflection_set
+    np.testing.assert_allclose(rs.episode_returns[rs.active_rows()].numpy(),
+                               np.array(reference.returns[::-1][: rs.num_active], np.float32), rtol=1e-5)
+    # the histogram of cut steps counts every cut at its step
+    expected = np.bincount(out["step"][out["stop"]], minlength=L)
+    np.testing.assert_array_equal(transform.stop_step_counts.numpy(), expected)
     if entropy_gamma is not None:
         assert transform.entropy_baseline is not None
 
 
 def test_entropy_rule_resizes_the_active_set_both_ways():
     config = dict(start_frames=0, init_episodes=3, max_episodes=10, omega_scale=0.5, statistic="median",
-                  use_td_weight=True, clip_threshold=True, entropy_gamma=0.05, entropy_every=10,
+                  use_td_weight=True, clip="column", entropy_gamma=0.05, entropy_every=10,
                   resize_step=2, noise_window=5, early_step=5)
     transform = LEAST(None, max_episode_steps=L, **config)
     reference = NumpyLEAST(**config)
@@ -239,7 +265,7 @@ def test_entropy_rule_resizes_the_active_set_both_ways():
 
 def test_nonfinite_values_never_cut_are_counted_and_warn_once():
     config = dict(start_frames=0, init_episodes=3, max_episodes=6, omega_scale=0.5, statistic="median",
-                  use_td_weight=True, clip_threshold=True, entropy_gamma=None, entropy_every=10,
+                  use_td_weight=True, clip="column", entropy_gamma=None, entropy_every=10,
                   resize_step=1, noise_window=5, early_step=5)
     transform = LEAST(None, max_episode_steps=L, **config)
     q, td, terminate = make_stream(seed=4, nonfinite=True)
@@ -261,7 +287,7 @@ def test_nothing_is_cut_before_start_frames_or_init_episodes_but_all_is_recorded
     for transform in (late, few):
         config = dict(start_frames=transform.start_frames, init_episodes=transform.reflection_set.init_episodes,
                       max_episodes=transform.reflection_set.max_episodes, omega_scale=0.5, statistic="median",
-                      use_td_weight=True, clip_threshold=True, entropy_gamma=None, entropy_every=10,
+                      use_td_weight=True, clip="column", entropy_gamma=None, entropy_every=10,
                       resize_step=1, noise_window=5, early_step=5)
         out = drive(transform, NumpyLEAST(**config), q, td, terminate)
         assert not out["stop"].any()
@@ -272,7 +298,7 @@ def test_nothing_is_cut_before_start_frames_or_init_episodes_but_all_is_recorded
 
 def test_state_dict_round_trip_makes_the_same_decisions():
     config = dict(start_frames=30, init_episodes=4, max_episodes=9, omega_scale=0.5, statistic="median",
-                  use_td_weight=True, clip_threshold=True, entropy_gamma=0.05, entropy_every=25,
+                  use_td_weight=True, clip="column", entropy_gamma=0.05, entropy_every=25,
                   resize_step=2, noise_window=6, early_step=6)
     q, td, terminate = make_stream(seed=6, steps_total=1200)
     half = 600
@@ -290,3 +316,75 @@ def test_state_dict_round_trip_makes_the_same_decisions():
     np.testing.assert_array_equal(second_a["stop"], second_b["stop"])
     np.testing.assert_array_equal(second_a["thr"], second_b["thr"])
     assert math.isclose(original.stop_rate, restored.stop_rate)
+
+
+SHADOW_CONFIG = dict(start_frames=60, init_episodes=5, max_episodes=12, omega_scale=0.7, statistic="median",
+                     use_td_weight=True, clip="band", entropy_gamma=0.05, entropy_every=30, resize_step=2,
+                     noise_window=7, early_step=8)
+
+
+def test_shadow_would_stop_equals_the_cutting_rule_until_its_first_cut_and_never_ends_an_episode():
+    q, td, terminate = make_stream(seed=11)
+    cutting = LEAST(None, max_episode_steps=L, **SHADOW_CONFIG)
+    shadow = LEAST(None, max_episode_steps=L, shadow=True, **SHADOW_CONFIG)
+    cut = drive(cutting, NumpyLEAST(**SHADOW_CONFIG), q, td, terminate)
+    watched = drive(shadow, NumpyLEAST(**SHADOW_CONFIG), q, td, terminate)
+    first = int(np.flatnonzero(cut["stop"].any(1))[0])  # after it the two streams of episodes differ
+    assert first >= 60 // 3  # start_frames count the frames of all 3 envs
+    np.testing.assert_array_equal(watched["would"][: first + 1], cut["stop"][: first + 1])
+    assert watched["would"][first + 1 :].sum() > 5  # it goes on judging
+    # it never cuts: done only by termination or the time limit, β stays 0
+    assert not watched["stop"].any()
+    np.testing.assert_array_equal(watched["done"], terminate | (watched["step"] + 1 >= L))
+    assert shadow.num_cuts == 0 and shadow.stop_rate == 0.0 and not watched["rate"].any()
+    # every episode it flagged is counted once, at its first would-stop step
+    assert shadow.num_would_cut == shadow.stop_step_counts.sum() > 0
+    assert shadow.num_would_cut <= shadow.episodes_seen
+    # it fills its own reflection sets as usual, none of them cut
+    assert shadow.reflection_set.num_stored == min(shadow.episodes_seen, 12)
+
+
+def test_shadow_view_judges_with_the_shared_sets_and_never_changes_them():
+    q, td, terminate = make_stream(seed=12, steps_total=1500)
+    train = LEAST(None, max_episode_steps=L, **SHADOW_CONFIG)
+    reference = NumpyLEAST(**SHADOW_CONFIG)
+    drive(train, reference, q[:700], td[:700], terminate[:700])
+    assert train.active
+    before = {key: value.clone() if torch.is_tensor(value) else value for key, value in train.state_dict().items()}
+    view = train.shadow_view()
+    assert view.reflection_set is train.reflection_set and view.is_shadow_view
+    assert not any(key.startswith("reflection_set.") for key in view.state_dict())
+    watched = drive(view, NumpyLEAST(**SHADOW_CONFIG), q[700:], td[700:], terminate[700:])
+    after = train.state_dict()
+    assert before.keys() == after.keys()
+    for key, value in before.items():
+        if torch.is_tensor(value):
+            torch.testing.assert_close(after[key], value, rtol=0, atol=0, equal_nan=True, msg=key)
+        else:
+            assert value == after[key], key
+    # its decisions are the frozen training set's rule (the reference, not pushed to)
+    q_view, td_view = q[700:], td[700:]
+    expected = np.zeros_like(watched["would"])
+    for t, b in itertools.product(range(len(q_view)), range(q_view.shape[1])):
+        tau = reference.threshold(int(watched["step"][t, b]), q_view[t, b], td_view[t, b])
+        expected[t, b] = bool(np.isfinite(tau) and np.isfinite(q_view[t, b]) and q_view[t, b] < tau)
+    np.testing.assert_array_equal(watched["would"], expected)
+    assert 0 < watched["would"].sum() and not watched["stop"].any()
+    assert view.frames_seen == 800 * 3 and view.num_would_cut > 0
+    with pytest.raises(ValueError, match="shadow view"):
+        view.shadow_view()
+
+
+def test_shadow_state_dict_round_trip_makes_the_same_judgements():
+    q, td, terminate = make_stream(seed=13, steps_total=1200)
+    original = LEAST(None, max_episode_steps=L, shadow=True, **SHADOW_CONFIG)
+    drive(original, NumpyLEAST(**SHADOW_CONFIG), q[:600], td[:600], terminate[:600])
+    restored = LEAST(None, max_episode_steps=L, shadow=True, **SHADOW_CONFIG)
+    restored.load_state_dict(original.state_dict())
+    assert restored.num_would_cut == original.num_would_cut > 0
+    assert torch.equal(restored.stop_step_counts, original.stop_step_counts)
+    a = drive(original, NumpyLEAST(**SHADOW_CONFIG), q[600:], td[600:], terminate[600:])
+    b = drive(restored, NumpyLEAST(**SHADOW_CONFIG), q[600:], td[600:], terminate[600:])
+    assert a["would"].any()
+    np.testing.assert_array_equal(a["would"], b["would"])
+    assert restored.num_would_cut == original.num_would_cut

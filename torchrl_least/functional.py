@@ -10,15 +10,22 @@ values and a loop-based reference in ``tests/``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 from torch import Tensor
 
 __all__ = [
+    "CLIP_MODES",
+    "DEFAULT_OMEGA_BAND",
     "STATISTICS",
     "TINY_TD_ERROR",
+    "check_omega_band",
+    "clip_omega",
     "column_summary",
     "loss_ratio_weight",
+    "rule_threshold",
     "stop_threshold",
     "stop_decision",
     "adaptive_sigma",
@@ -31,6 +38,14 @@ TINY_TD_ERROR = 1e-8
 
 STATISTICS = ("median", "mean")
 """The column statistics LEAST can center its thresholds on."""
+
+CLIP_MODES = ("band", "column", "none")
+"""How the stop threshold is bounded (DESIGN §3 step 4): ``"band"`` clips ω to ``omega_band``
+before Eq. 2 (the default), ``"column"`` clips τ to the step's ``[min, max]`` of ``B_Q`` (the
+first version's rule, kept as an ablation), ``"none"`` leaves Eq. 2 unbounded."""
+
+DEFAULT_OMEGA_BAND = (0.25, 0.75)
+"""Appendix B's ``0.25 · median Q`` / ``0.75 · median Q`` bounds, written as a clip of ω."""
 
 
 def column_summary(values: np.ndarray, statistic: str = "median") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -74,12 +89,43 @@ def loss_ratio_weight(td_error_center, td_error, omega_scale: float = 0.5) -> np
     return omega_scale * np.asarray(td_error_center) / np.maximum(td_error, TINY_TD_ERROR)
 
 
-def stop_threshold(q_center, omega=None, q_min=None, q_max=None) -> np.ndarray:
-    """τ_i of Eq. 2: ``ω·ε`` if ``ε ≥ 0`` else ``ε/ω``, clipped to ``[q_min, q_max]``.
+def check_omega_band(omega_band, name: str = "omega_band") -> tuple[float, float]:
+    """``omega_band`` as a ``(low, high)`` float pair with ``0 < low <= high < inf``, or a ValueError naming ``name``."""
+    try:
+        low, high = (float(bound) for bound in omega_band)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a (low, high) pair of numbers, got {omega_band!r}") from None
+    if not (0.0 < low < math.inf and 0.0 < high < math.inf):
+        raise ValueError(f"{name} must lie in (0, inf), got {omega_band!r}")
+    if low > high:
+        raise ValueError(f"{name} must have low <= high, got {omega_band!r}")
+    return low, high
 
-    With ``omega=None`` this is the Q-only rule of Eq. 1 (τ = ε). Clipping to the
-    column's range is Appendix B's guard against extreme weights; leave ``q_min`` and
-    ``q_max`` out to disable it. NaN anywhere gives NaN: no threshold.
+
+def clip_omega(omega, omega_band=DEFAULT_OMEGA_BAND) -> np.ndarray:
+    """ω̃ = ω clipped to ``omega_band``: the band of DESIGN §3 (NaN stays NaN).
+
+    Through Eq. 2 this bounds τ to ``[low·ε, high·ε]`` when ``ε ≥ 0`` and to
+    ``[ε/low, ε/high]`` when ``ε < 0``: a cut always needs Q̂ below the step's center by
+    at least ``1 − high`` of its magnitude, however familiar the transition.
+
+    Examples:
+        >>> import numpy as np
+        >>> clip_omega(np.array([0.1, 0.5, 3.0]))
+        array([0.25, 0.5 , 0.75])
+    """
+    low, high = omega_band
+    return np.clip(np.asarray(omega), low, high)
+
+
+def stop_threshold(q_center, omega=None, q_min=None, q_max=None, omega_band=None) -> np.ndarray:
+    """τ_i of Eq. 2: ``ω̃·ε`` if ``ε ≥ 0`` else ``ε/ω̃``, optionally clipped to ``[q_min, q_max]``.
+
+    ``ω̃`` is ``omega`` clipped to ``omega_band`` (the default ``clip="band"`` rule of
+    DESIGN §3), or ``omega`` itself when ``omega_band`` is ``None``. With ``omega=None``
+    this is the Q-only rule of Eq. 1 (τ = ε; no band). ``q_min`` / ``q_max`` clip τ to the
+    column's range (``clip="column"``, the first version's rule); leave them out to
+    disable it. NaN anywhere gives NaN: no threshold.
 
     Examples:
         >>> import numpy as np
@@ -87,16 +133,56 @@ def stop_threshold(q_center, omega=None, q_min=None, q_max=None) -> np.ndarray:
         array([ 2., -8.])
         >>> stop_threshold(np.array([4.0, -4.0]), np.array([4.0, 0.1]), np.array([-5.0, -5.0]), np.array([5.0, 5.0]))
         array([ 5., -5.])
+        >>> stop_threshold(np.array([4.0, -4.0]), np.array([4.0, 0.1]), omega_band=(0.25, 0.75))
+        array([  3., -16.])
     """
     q_center = np.asarray(q_center)
     if omega is None:
         threshold = q_center
     else:
+        if omega_band is not None:
+            omega = clip_omega(omega, omega_band)
         # ω is floored like G so that ε/ω stays finite (ω = 0 only if every stored G was 0).
         threshold = np.where(q_center >= 0, omega * q_center, q_center / np.maximum(omega, TINY_TD_ERROR))
     if q_min is not None and q_max is not None:
         threshold = np.minimum(np.maximum(threshold, q_min), q_max)  # propagates NaN bounds
     return threshold
+
+
+def rule_threshold(
+    q_center,
+    q_min,
+    q_max,
+    td_error_center,
+    td_error,
+    *,
+    omega_scale: float = 0.5,
+    use_td_weight: bool = True,
+    clip: str = "band",
+    omega_band=DEFAULT_OMEGA_BAND,
+) -> np.ndarray:
+    """τ of LEAST's whole rule (DESIGN §3) from a step's column statistics and its TD error.
+
+    The one place the options meet: ``use_td_weight=False`` is Eq. 1 (τ = ε, no ω and so no
+    band, though ``clip="column"`` still bounds it), otherwise Eq. 2 with ω from
+    :func:`loss_ratio_weight` and the ``clip`` mode of :data:`CLIP_MODES`. Both the
+    transform and :func:`torchrl_least.analysis.self_cuts` call it, so the replay of the
+    rule on stored episodes is the rule itself.
+
+    Examples:
+        >>> import numpy as np
+        >>> eps, lo, hi, g_center = np.array([4.0]), np.array([1.0]), np.array([6.0]), np.array([1.0])
+        >>> rule_threshold(eps, lo, hi, g_center, np.array([0.1]))  # ω = 5 → 0.75 in the band
+        array([3.])
+        >>> rule_threshold(eps, lo, hi, g_center, np.array([0.1]), clip="column")  # ω·ε = 20 → max 6
+        array([6.])
+    """
+    if clip not in CLIP_MODES:
+        raise ValueError(f"clip must be one of {CLIP_MODES}, got {clip!r}")
+    omega = loss_ratio_weight(td_error_center, td_error, omega_scale) if use_td_weight else None
+    if clip == "column":
+        return stop_threshold(q_center, omega, q_min, q_max)
+    return stop_threshold(q_center, omega, omega_band=omega_band if clip == "band" else None)
 
 
 def stop_decision(q, threshold) -> np.ndarray:

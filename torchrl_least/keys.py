@@ -18,6 +18,8 @@ class LeastKeys:
         td_error: G, the magnitude of the transition's TD error (float, ``(*batch, 1)``).
         threshold: the stop threshold τ used at this step, NaN where LEAST is inactive.
         stopped: ``True`` where LEAST cut the episode at this step (bool, ``(*batch, 1)``).
+        would_stop: shadow mode only: ``True`` where the rule says stop at this step; the
+            episode is not cut (bool, ``(*batch, 1)``).
         stop_rate: β, the fraction of recent episodes cut early; an observation, also
             written at reset, so the exploration module can read it.
         sigma: the exploration noise std used for the action (written by
@@ -28,6 +30,7 @@ class LeastKeys:
     td_error: NestedKey = ("least", "td_error")
     threshold: NestedKey = ("least", "threshold")
     stopped: NestedKey = ("least", "stopped")
+    would_stop: NestedKey = ("least", "would_stop")
     stop_rate: NestedKey = ("least", "stop_rate")
     sigma: NestedKey = ("least", "sigma")
 

@@ -88,6 +88,9 @@ class ReflectionSet(nn.Module):
         self.register_buffer("history", torch.full((2, max_episodes, max_episode_steps), math.nan))
         self._history = self.history.numpy()  # the view every lookup goes through
         self.register_buffer("episode_lengths", torch.zeros(max_episodes, dtype=torch.long))
+        # Each stored episode's return (NaN where unknown): not used by the rule, kept so that
+        # a replay of the rule can tell the returns of the episodes it would cut from the rest.
+        self.register_buffer("episode_returns", torch.full((max_episodes,), math.nan))
         self.num_stored = 0
         self.write_index = 0  # the slot the next episode goes into
         self.active_size = init_episodes
@@ -133,10 +136,12 @@ class ReflectionSet(nn.Module):
         return self._active_rows
 
     # -- updates -------------------------------------------------------------------------
-    def push(self, q_traces, td_error_traces, lengths) -> None:
+    def push(self, q_traces, td_error_traces, lengths, returns=None) -> None:
         """Store ``n`` finished episodes (``(n, L)`` traces, ``(n,)`` lengths), the last one newest.
 
         Entries at or after an episode's length are ignored and replaced by the fill rule.
+        ``returns`` (``(n,)``, optional) are the episodes' returns, stored beside their
+        lengths for diagnostics (NaN when not given).
         """
         q_traces = np.asarray(q_traces, dtype=np.float32)
         td_error_traces = np.asarray(td_error_traces, dtype=np.float32)
@@ -152,6 +157,11 @@ class ReflectionSet(nn.Module):
         num_new = q_traces.shape[0]
         if lengths.shape != (num_new,):
             raise ValueError(f"lengths must have shape ({num_new},), got {lengths.shape}")
+        if returns is None:
+            returns = np.full(num_new, math.nan, dtype=np.float32)
+        returns = np.asarray(returns, dtype=np.float32)
+        if returns.shape != (num_new,):
+            raise ValueError(f"returns must have shape ({num_new},), got {returns.shape}")
         if num_new == 0:
             return
         past_end = np.arange(self.max_episode_steps) >= lengths[:, None]
@@ -165,12 +175,14 @@ class ReflectionSet(nn.Module):
             q_traces[:, first:] = np.where(past_end[:, first:], column_min, q_traces[:, first:])
         if num_new > self.max_episodes:  # only the newest fit
             q_traces, td_error_traces = q_traces[-self.max_episodes :], td_error_traces[-self.max_episodes :]
-            lengths, num_new = lengths[-self.max_episodes :], self.max_episodes
+            lengths, returns = lengths[-self.max_episodes :], returns[-self.max_episodes :]
+            num_new = self.max_episodes
         rows = (self.write_index + np.arange(num_new)) % self.max_episodes
         history = self._history
         history[0, rows] = q_traces
         history[1, rows] = td_error_traces
         self.episode_lengths.numpy()[rows] = lengths
+        self.episode_returns.numpy()[rows] = returns
         self.write_index = (self.write_index + num_new) % self.max_episodes
         self.num_stored = min(self.num_stored + num_new, self.max_episodes)
         self._active_rows = None
@@ -199,6 +211,13 @@ class ReflectionSet(nn.Module):
         return histogram_entropy(self._history[0, self._active_index()], bins=bins)
 
     # -- state -----------------------------------------------------------------------------
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # Checkpoints written before returns were stored: their episodes' returns are unknown.
+        key = prefix + "episode_returns"
+        if key not in state_dict and prefix + "history" in state_dict:
+            state_dict[key] = torch.full_like(self.episode_returns, math.nan)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
     def get_extra_state(self) -> dict[str, Any]:
         return {
             "num_stored": self.num_stored,

@@ -148,7 +148,8 @@ def make_least(cfg: DictConfig, loss: DrQv2Loss) -> LEAST | None:
         omega_scale=least.omega_scale,
         statistic=least.statistic,
         use_td_weight=least.use_td_weight,
-        clip_threshold=least.clip_threshold,
+        clip=least.clip,
+        omega_band=tuple(least.omega_band),
         entropy_gamma=least.entropy_gamma,
         entropy_every=max(1, steps(cfg, least.entropy_every)),
         resize_step=least.resize_step,
@@ -224,16 +225,26 @@ def evaluate(env: EnvBase, actor, episodes: int, max_steps: int) -> dict[str, fl
     """Plays ``episodes`` full episodes with the deterministic actor; returns ``eval/...`` metrics.
 
     ``eval/episode_return`` is DMC's episode reward (summed over the repeated frames, up to 1000).
+    With a shadow view of the training LEAST on ``env``, the would-cut metrics of
+    :func:`torchrl_least.training.metrics.shadow_metrics` are added.
     """
+    from torchrl_least.training.metrics import first_would_stop_step, shadow_metrics
+
     start = time.perf_counter()
-    returns, lengths = [], []
+    returns, lengths, first_would_stop = [], [], []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(episodes):
             rollout = env.rollout(max_steps, actor, auto_cast_to_device=True, break_when_any_done=True)
             returns.append(float(rollout["next", "reward"].sum()))
             lengths.append(rollout.shape[-1])
-    return {
+            first = first_would_stop_step(rollout)
+            if first is not None:
+                first_would_stop.append(first)
+    metrics = {
         "eval/episode_return": sum(returns) / len(returns),
         "eval/episode_length": sum(lengths) / len(lengths),
         "eval/time": time.perf_counter() - start,
     }
+    if first_would_stop:
+        metrics.update(shadow_metrics(returns, first_would_stop))
+    return metrics

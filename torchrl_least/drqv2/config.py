@@ -24,7 +24,9 @@ from torchrl_least.training.config import (  # the same checks, so errors read a
     _int,
     _number,
     command_line_overrides,
+    migrate_least_config,
     overridden_keys,
+    validate_stop_rule,
 )
 
 __all__ = ["ALGORITHM", "resolve_drq_config", "validate_drq_config"]
@@ -78,6 +80,7 @@ def _fill_task_defaults(cfg: DictConfig) -> None:
         if OmegaConf.select(cfg, key) is None:
             OmegaConf.update(cfg, key, value)
     least = cfg.least
+    migrate_least_config(least)
     if least.start_frames is None and isinstance(cfg.collector.total_frames, int):
         least.start_frames = int(round(LEAST_DMC["start_fraction"] * cfg.collector.total_frames))
     if least.omega_scale is None:
@@ -177,6 +180,7 @@ def _validate_least(cfg: DictConfig, total: int) -> None:
         raise ValueError(f"least.init_episodes={init} must be <= least.max_episodes={least.max_episodes}")
     _number(cfg, "least.omega_scale", 0.0, low_open=True)
     _choice(cfg, "least.statistic", ("median", "mean"))
+    validate_stop_rule(cfg)
     # DrQ-v2's critic outputs min(Q1, Q2) itself: the min is its clipped double-Q.
     _choice(cfg, "least.q_reduction", ("min",))
     if least.entropy_gamma is not None:

@@ -23,6 +23,7 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from torchrl_least.functional import CLIP_MODES, check_omega_band
 from torchrl_least.training.checkpoint import find_checkpoint, load_checkpoint
 from torchrl_least.training.presets import (
     ALGORITHMS,
@@ -119,6 +120,21 @@ def resolve_config(cfg: DictConfig, algorithm: str, overrides: Sequence[str] | N
     return cfg
 
 
+def migrate_least_config(least: DictConfig) -> None:
+    """Brings a ``least`` config saved by an earlier version up to date (a resumed run's).
+
+    ``clip_threshold: true`` was the column clip, the first version's rule: such a run resumes
+    with ``clip: column`` (``false``: ``none``), never silently with the band.
+    """
+    if "clip_threshold" in least:
+        clip = "column" if least.clip_threshold else "none"
+        del least["clip_threshold"]
+        if "clip" not in least:
+            least.clip = clip
+    if "omega_band" not in least:
+        least.omega_band = [0.25, 0.75]
+
+
 def _fill_task_defaults(cfg: DictConfig, algorithm: str) -> None:
     """Fills the ``null`` keys whose value depends on the task, the algorithm or the run."""
     preset = env_preset(cfg.env.name)
@@ -134,6 +150,7 @@ def _fill_task_defaults(cfg: DictConfig, algorithm: str) -> None:
         if key in cfg.optim and cfg.optim[key] is None:
             cfg.optim[key] = cfg.optim.lr
     least = cfg.least
+    migrate_least_config(least)
     if least.start_frames is None and isinstance(cfg.collector.total_frames, int):
         # The paper's start is for a 1M-frame run: keep its fraction of this run's budget.
         fraction = preset.least_start[algorithm] / PAPER_BUDGET
@@ -326,6 +343,15 @@ def validate_config(cfg: DictConfig, algorithm: str) -> None:
         )
 
 
+def validate_stop_rule(cfg: DictConfig) -> None:
+    """Checks ``least.clip`` and ``least.omega_band`` (every recipe, DrQ-v2's included)."""
+    _choice(cfg, "least.clip", CLIP_MODES)
+    try:
+        check_omega_band(cfg.least.omega_band, "least.omega_band")
+    except ValueError as err:
+        raise ValueError(f"{err} (e.g. least.omega_band=[0.25,0.75])") from None
+
+
 def _validate_least(cfg: DictConfig, total: int) -> None:
     least = cfg.least
     start = _int(cfg, "least.start_frames", 0)
@@ -340,6 +366,7 @@ def _validate_least(cfg: DictConfig, total: int) -> None:
             raise ValueError(f"least.init_episodes={init} must be <= least.max_episodes={maximum}")
     _number(cfg, "least.omega_scale", 0.0, low_open=True)
     _choice(cfg, "least.statistic", ("median", "mean"))
+    validate_stop_rule(cfg)
     _choice(cfg, "least.q_reduction", ("min", "mean"))
     if least.entropy_gamma is not None:
         _number(cfg, "least.entropy_gamma", 0.0)

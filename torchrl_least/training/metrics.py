@@ -43,7 +43,10 @@ __all__ = [
     "append_eval_positions",
     "critic_fau",
     "evaluate",
+    "first_would_stop_step",
     "fraction_active_units",
+    "shadow_metrics",
+    "histogram_median",
     "least_counters",
     "log_metrics",
     "make_replay_snapshot",
@@ -72,11 +75,15 @@ class BatchMetrics:
     - ``train/episode_return``, ``train/episode_length``: mean over the episodes that ended
       (by termination, time limit or a LEAST cut); ``train/episodes``: how many ended.
     - ``train/sigma``: mean exploration σ of the policy-driven batches (written by the noise).
-    - with LEAST: ``least/cuts`` (cuts per batch), ``least/threshold`` (mean stop threshold τ
-      over the steps where LEAST was active), ``least/stop_rate`` (β now), ``least/num_cuts``,
-      ``least/frames_saved`` (the frames the cut episodes did not play, up to their time limit),
-      ``least/episodes``, ``least/active``, ``least/active_size`` (episodes in the active
-      reflection set), ``least/entropy`` (its last H), ``least/num_nonfinite``.
+    - with LEAST: ``least/cuts`` (cuts per batch), ``least/cut_fraction`` (the share of the
+      window's finished training episodes that LEAST cut), ``least/median_cut_step`` (the
+      median intra-episode step of the window's cuts, 0-based), ``least/threshold`` (mean stop
+      threshold τ over the steps where LEAST was active), ``least/stop_rate`` (β now),
+      ``least/num_cuts``, ``least/frames_to_time_limit`` (frames from each cut to its time
+      limit, summed: an *upper bound* on what the cuts saved, since a cut episode may have
+      terminated sooner), ``least/episodes``, ``least/active``, ``least/active_size``
+      (episodes in the active reflection set), ``least/entropy`` (its last H),
+      ``least/num_nonfinite``. Frames per training episode are ``train/episode_length``.
 
     Args:
         least: the run's LEAST transform, ``None`` for a vanilla run.
@@ -112,7 +119,13 @@ class BatchMetrics:
             self._add("sigma_sum", batch[LEAST_KEYS.sigma].float().mean())
             self.policy_batches += 1
         if self.least is not None:
-            self._add("cuts", next_td[LEAST_KEYS.stopped].sum())
+            stopped = next_td[LEAST_KEYS.stopped]
+            self._add("cuts", stopped.sum())
+            # a histogram of the cut steps: the window's median without a sync or a mask
+            self._add("cut_steps", torch.bincount(
+                (next_td["step_count"] - 1).reshape(-1).clamp_(0, self.least.max_episode_steps - 1),
+                weights=stopped.reshape(-1).float(), minlength=self.least.max_episode_steps,
+            ))
             threshold = next_td[LEAST_KEYS.threshold]
             finite = torch.isfinite(threshold)
             self._add("threshold_sum", torch.where(finite, threshold, 0.0).sum())
@@ -123,6 +136,7 @@ class BatchMetrics:
         """The window's metrics as Python floats (the one sync point), then a fresh window (``{}`` if empty)."""
         if self.batches == 0:
             return {}
+        cut_steps = self.sums.pop("cut_steps", None)
         sums = {name: float(value) for name, value in self.sums.items()}
         metrics: dict[str, float] = {}
         episodes = sums.get("episodes", 0.0)
@@ -135,11 +149,64 @@ class BatchMetrics:
         least = self.least
         if least is not None:
             metrics["least/cuts"] = sums.get("cuts", 0.0) / max(self.batches, 1)
+            if episodes > 0:
+                metrics["least/cut_fraction"] = sums.get("cuts", 0.0) / episodes
+            if sums.get("cuts", 0.0) > 0:
+                metrics["least/median_cut_step"] = float(histogram_median(cut_steps.numpy()))
             if sums.get("threshold_count", 0.0) > 0:
                 metrics["least/threshold"] = sums["threshold_sum"] / sums["threshold_count"]
             metrics.update(least_counters(least))
         self._reset()
         return metrics
+
+
+def histogram_median(counts) -> int:
+    """The lower median of the values a histogram counts (``counts[i]`` of value ``i``).
+
+    Examples:
+        >>> histogram_median([0, 2, 1, 1])  # values 1, 1, 2, 3
+        1
+    """
+    counts = np.asarray(counts, dtype=np.float64)
+    total = counts.sum()
+    if total <= 0:
+        raise ValueError("counts must hold at least one value")
+    return int(np.searchsorted(np.cumsum(counts), total / 2))
+
+
+def first_would_stop_step(rollout: TensorDictBase) -> int | None:
+    """The first step of a one-episode rollout where a shadow LEAST said stop: -1 if none, ``None`` without one."""
+    would_stop = rollout.get(("next", *LEAST_KEYS.would_stop), None)
+    if would_stop is None:
+        return None
+    flagged = torch.nonzero(would_stop.reshape(-1))
+    return int(flagged[0]) if len(flagged) else -1
+
+
+def shadow_metrics(returns, first_would_stop, prefix: str = "eval/") -> dict[str, float]:
+    """What a shadow view says of a set of episodes: would-cut share, returns of would-cut vs kept.
+
+    Args:
+        returns: ``(n,)`` the episodes' full returns.
+        first_would_stop: ``(n,)`` the step of each episode's first would-stop, -1 where none.
+        prefix: the metrics' group.
+
+    Examples:
+        >>> out = shadow_metrics(np.array([1.0, 5.0, 3.0]), np.array([4, -1, 2]))
+        >>> out["eval/would_cut_fraction"], out["eval/would_cut_return"], out["eval/kept_return"]
+        (0.6666666666666666, 2.0, 5.0)
+    """
+    returns, first = np.asarray(returns, dtype=np.float64), np.asarray(first_would_stop)
+    if returns.shape != first.shape or returns.ndim != 1 or returns.size == 0:
+        raise ValueError(f"returns and first_would_stop must be equal non-empty 1-D, got {returns.shape}, {first.shape}")
+    cut = first >= 0
+    metrics = {f"{prefix}would_cut_fraction": float(cut.mean())}
+    if cut.any():
+        metrics[f"{prefix}would_cut_return"] = float(returns[cut].mean())
+        metrics[f"{prefix}would_cut_step"] = float(np.sort(first[cut])[(cut.sum() - 1) // 2])
+    if (~cut).any():
+        metrics[f"{prefix}kept_return"] = float(returns[~cut].mean())
+    return metrics
 
 
 def least_counters(least: LEAST) -> dict[str, float]:
@@ -149,7 +216,7 @@ def least_counters(least: LEAST) -> dict[str, float]:
     counters = {
         "least/stop_rate": float(least.stop_rate),
         "least/num_cuts": float(least.num_cuts),
-        "least/frames_saved": float(least.frames_saved),
+        "least/frames_to_time_limit": float(least.frames_to_time_limit),
         "least/episodes": float(least.episodes_seen),
         "least/active": float(least.active),
         "least/active_size": float(least.reflection_set.num_active),
@@ -280,14 +347,20 @@ def evaluate(
 ) -> dict[str, float]:
     """Plays ``episodes`` full episodes with the deterministic actor; returns ``eval/...`` metrics.
 
-    Each episode runs until done (termination or the env's time limit). On the mazes the
+    Each episode runs until done (termination or the env's time limit). When ``env`` carries
+    a shadow view of the training LEAST (:meth:`~torchrl_least.LEAST.shadow_view`, which
+    never cuts), the rollouts hold ``("least", "would_stop")`` and the metrics tell whether
+    the rule flags the episodes that end poorly: ``eval/would_cut_fraction`` (the share of the
+    episodes LEAST would have cut), ``eval/would_cut_return`` and ``eval/kept_return`` (the
+    mean full return of those it would have cut and of the others; absent when none) and
+    ``eval/would_cut_step`` (the median step of the first would-stop). On the mazes the
     paper's normalized score (0-100) of the final position, the success rate and the final
     shortest-path distance to the goal (``eval/final_distance``, in cells) are added, and with
     ``log_dir`` each episode's final ``(x, y)`` is appended to ``<log_dir>/eval_positions.csv``
     (the report's final-position heatmaps).
 
     Args:
-        env: the evaluation env (built fresh, without LEAST), unbatched.
+        env: the evaluation env (built fresh, never with a cutting LEAST), unbatched.
         actor: the policy without exploration noise.
         episodes: how many episodes to average.
         max_steps: rollout cap (the env's time limit).
@@ -299,13 +372,16 @@ def evaluate(
         raise ValueError("frames must be given with log_dir: it is the positions file's first column")
     start = time.perf_counter()
     returns, lengths, finals = [], [], []
-    successes = []
+    successes, first_would_stop = [], []
     maze = env_preset(env_name)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(episodes):
             rollout = env.rollout(max_steps, actor, auto_cast_to_device=True, break_when_any_done=True)
             returns.append(rollout["next", "reward"].sum())
             lengths.append(rollout.shape[-1])
+            first = first_would_stop_step(rollout)
+            if first is not None:
+                first_would_stop.append(first)
             if maze.kind == "pointmaze":
                 from torchrl_least.envs import POSITION_KEY, SUCCESS_KEY
 
@@ -316,6 +392,8 @@ def evaluate(
         "eval/episode_length": sum(lengths) / len(lengths),
         "eval/time": time.perf_counter() - start,
     }
+    if first_would_stop:
+        metrics.update(shadow_metrics(torch.stack(returns).cpu().numpy(), np.array(first_would_stop)))
     if finals:
         from torchrl_least.envs import maze_distance, normalized_score
 

@@ -16,12 +16,18 @@ from torch import Tensor
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
-from torchrl_least.functional import STATISTICS, loss_ratio_weight, stop_decision, stop_threshold
+from torchrl_least.functional import (
+    CLIP_MODES,
+    DEFAULT_OMEGA_BAND,
+    STATISTICS,
+    check_omega_band,
+    rule_threshold,
+    stop_decision,
+)
 from torchrl_least.keys import LEAST_KEYS
 from torchrl_least.reflection_set import ReflectionSet, _check_positive_int
 
 __all__ = ["LEAST", "LEASTCounters"]
-
 
 
 @dataclasses.dataclass
@@ -34,7 +40,8 @@ class LEASTCounters:
     frames_seen: int = 0
     episodes_seen: int = 0
     num_cuts: int = 0
-    frames_saved: int = 0
+    frames_to_time_limit: int = 0  # an upper bound on the frames cuts saved: L − 1 − i per cut
+    num_would_cut: int = 0  # shadow mode: finished episodes the rule would have cut
     num_nonfinite: int = 0
     entropy_baseline: float | None = None
     last_entropy: float = math.nan
@@ -50,8 +57,9 @@ class LEAST(Transform):
     (a :class:`~torchrl_least.LEASTValueHook`) or, with ``value_hook=None``, from the
     ``("least", "q")`` / ``("least", "td_error")`` entries an earlier transform wrote in the
     step's output — and, once active, cuts the episodes where ``Q̂_i < τ_i`` (Eq. 2 of
-    the paper, see :func:`~torchrl_least.functional.stop_threshold`). The decision is
-    vectorised over the env batch; partial resets are supported.
+    the paper with ω clipped to ``omega_band``, DESIGN §3; see
+    :func:`~torchrl_least.functional.rule_threshold`). The decision is vectorised over the
+    env batch; partial resets are supported.
 
     A cut sets ``truncated`` and ``done``, never ``terminated``: the cut state is not
     absorbing, so value estimators must keep bootstrapping from it.
@@ -74,6 +82,16 @@ class LEAST(Transform):
     A step with a non-finite Q̂ or G never cuts: it is counted in :attr:`num_nonfinite`,
     a warning is issued once, and both values are stored as NaN (ignored by the statistics).
 
+    Shadow mode (``shadow=True``, DESIGN §2) takes the same decision at every step but
+    never cuts: it writes it as ``("least", "would_stop")`` (declared in the spec in this
+    mode only), fills its reflection sets as usual and keeps β at 0, so a user can watch
+    what LEAST would do on a task before letting it cut. :meth:`shadow_view` gives a shadow
+    transform that judges with *this* transform's reflection sets, read-only: the recipes
+    put one on their evaluation env to see whether the rule flags the episodes that end
+    poorly. Each finished episode's return (the sum of ``reward_key``) is stored beside its
+    length, and :attr:`stop_step_counts` counts the step of every cut (shadow: of every
+    episode's first would-stop step).
+
     Args:
         value_hook: module writing ``("least", "q")`` and ``("least", "td_error")`` from a
             transition (root observation and action, ``("next", ...)`` reward,
@@ -85,7 +103,10 @@ class LEAST(Transform):
         omega_scale: the paper's "scale of loss ratio ω" (default 0.5).
         statistic: ``"median"`` (paper) or ``"mean"`` (ablation) for ε and the G center.
         use_td_weight: ``False`` gives the Q-only rule of Eq. 1 (τ = ε).
-        clip_threshold: clip τ to the column's ``[min, max]`` of ``B_Q`` (Appendix B).
+        clip: how τ is bounded: ``"band"`` (default) clips ω to ``omega_band``, so τ lies
+            in ``[low·ε, high·ε]`` (``[ε/low, ε/high]`` for ε < 0); ``"column"`` clips τ to
+            the step's ``[min, max]`` of ``B_Q`` (the first version's rule); ``"none"``.
+        omega_band: ``(low, high)`` of the band, ``0 < low <= high`` (Appendix B's 0.25 / 0.75).
         entropy_gamma: γ of the entropy rule; ``None`` disables resizing.
         entropy_every: frames between two entropy measurements.
         resize_step: ``h``, episodes added or removed by one entropy decision.
@@ -93,7 +114,8 @@ class LEAST(Transform):
         entropy_bins: bins of the histogram whose entropy is measured.
         noise_window: ``m``, the episodes β is computed over.
         early_step: ``e``, a cut before this step counts as early for β.
-        step_count_key, done_key, truncated_key, terminated_key: env keys.
+        shadow: decide but never cut; write ``("least", "would_stop")``.
+        step_count_key, done_key, truncated_key, terminated_key, reward_key: env keys.
 
     Examples:
         >>> from torchrl.envs import Compose, GymEnv, StepCounter, TransformedEnv
@@ -119,7 +141,8 @@ class LEAST(Transform):
         omega_scale: float = 0.5,
         statistic: str = "median",
         use_td_weight: bool = True,
-        clip_threshold: bool = True,
+        clip: str = "band",
+        omega_band: tuple[float, float] = DEFAULT_OMEGA_BAND,
         entropy_gamma: float | None = 0.05,
         entropy_every: int = 1000,
         resize_step: int = 10,
@@ -127,10 +150,12 @@ class LEAST(Transform):
         entropy_bins: int = 32,
         noise_window: int = 50,
         early_step: int = 500,
+        shadow: bool = False,
         step_count_key: NestedKey = "step_count",
         done_key: NestedKey = "done",
         truncated_key: NestedKey = "truncated",
         terminated_key: NestedKey = "terminated",
+        reward_key: NestedKey = "reward",
     ) -> None:
         super().__init__()
         if value_hook is not None:
@@ -158,6 +183,11 @@ class LEAST(Transform):
             raise ValueError(f"omega_scale must be a finite float > 0, got {omega_scale!r}")
         if statistic not in STATISTICS:
             raise ValueError(f"statistic must be one of {STATISTICS}, got {statistic!r}")
+        if clip not in CLIP_MODES:
+            raise ValueError(f"clip must be one of {CLIP_MODES}, got {clip!r}")
+        omega_band = check_omega_band(omega_band)
+        if not isinstance(shadow, bool):
+            raise ValueError(f"shadow must be a bool, got {shadow!r}")
         if entropy_gamma is not None and (not math.isfinite(entropy_gamma) or entropy_gamma < 0):
             raise ValueError(f"entropy_gamma must be a float >= 0 or None, got {entropy_gamma!r}")
         _check_positive_int("entropy_every", entropy_every)
@@ -175,7 +205,9 @@ class LEAST(Transform):
         self.omega_scale = float(omega_scale)
         self.statistic = statistic
         self.use_td_weight = bool(use_td_weight)
-        self.clip_threshold = bool(clip_threshold)
+        self.clip = clip
+        self.omega_band = omega_band
+        self.shadow = shadow
         self.entropy_gamma = entropy_gamma
         self.entropy_every = entropy_every
         self.entropy_bins = entropy_bins
@@ -185,6 +217,8 @@ class LEAST(Transform):
         self.done_key = done_key
         self.truncated_key = truncated_key
         self.terminated_key = terminated_key
+        self.reward_key = reward_key
+        self._source: LEAST | None = None  # the transform a shadow view judges with
 
         self.reflection_set = ReflectionSet(
             max_episodes=max_episodes,
@@ -196,6 +230,8 @@ class LEAST(Transform):
         self._set_traces(torch.full((2, 0, max_episode_steps), math.nan))
         # Whether each of the last `noise_window` episodes was cut before `early_step`.
         self.register_buffer("early_cut_window", torch.zeros(noise_window, dtype=torch.bool))
+        # The step of each cut (shadow: each episode's first would-stop step), a histogram over [0, L).
+        self.register_buffer("stop_step_counts", torch.zeros(max_episode_steps, dtype=torch.long))
 
         # Counters: plain ints (cheap in the hot path), saved through get_extra_state.
         self.counters = LEASTCounters(entropy_baseline=entropy_baseline, next_entropy_frame=entropy_every)
@@ -206,7 +242,12 @@ class LEAST(Transform):
     # -- public state ------------------------------------------------------------------------
     @property
     def active(self) -> bool:
-        """Whether LEAST may cut now (``start_frames`` seen, ``init_episodes`` stored)."""
+        """Whether LEAST may cut now (``start_frames`` seen, ``init_episodes`` stored).
+
+        A shadow view is active when the transform it judges with is.
+        """
+        if self._source is not None:
+            return self._source.active
         return (
             self.counters.frames_seen >= self.start_frames
             and self.reflection_set.num_stored >= self.reflection_set.init_episodes
@@ -223,9 +264,23 @@ class LEAST(Transform):
         return self.counters.num_cuts
 
     @property
-    def frames_saved(self) -> int:
-        """Env steps the cut episodes would still have run to the time limit."""
-        return self.counters.frames_saved
+    def frames_to_time_limit(self) -> int:
+        """Env steps from each cut to the episode's time limit, summed: an upper bound on the frames cuts saved.
+
+        An upper bound because a cut episode might have terminated long before its time
+        limit (a Hopper falls within ~100 of L = 1000 steps).
+        """
+        return self.counters.frames_to_time_limit
+
+    @property
+    def num_would_cut(self) -> int:
+        """Shadow mode: finished episodes in which the rule said stop at least once."""
+        return self.counters.num_would_cut
+
+    @property
+    def is_shadow_view(self) -> bool:
+        """Whether this transform judges with another one's reflection sets (:meth:`shadow_view`)."""
+        return self._source is not None
 
     @property
     def episodes_seen(self) -> int:
@@ -258,6 +313,9 @@ class LEAST(Transform):
         return dataclasses.asdict(self.counters)
 
     def set_extra_state(self, state: dict[str, Any]) -> None:
+        state = dict(state)
+        if "frames_saved" in state:  # a checkpoint from before the counter said what it is
+            state["frames_to_time_limit"] = state.pop("frames_saved")
         self.counters = LEASTCounters(**state)
         self._stop_rate_cache = None
         self._active_latch = False
@@ -267,13 +325,84 @@ class LEAST(Transform):
         traces = state_dict.get(prefix + "episode_traces")
         if traces is not None and traces.shape != self.episode_traces.shape:
             self._set_traces(torch.empty_like(traces, device="cpu"))
+        # Checkpoints from before returns and stop steps were kept.
+        num_envs = self.episode_traces.shape[1]
+        defaults = {
+            "episode_return_sums": torch.zeros(num_envs, dtype=torch.float64),
+            "episode_first_stop": torch.full((num_envs,), -1, dtype=torch.long),
+            "stop_step_counts": torch.zeros(self.max_episode_steps, dtype=torch.long),
+        }
+        if prefix + "episode_traces" in state_dict:
+            for name, default in defaults.items():
+                state_dict.setdefault(prefix + name, default)
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def _set_traces(self, traces: Tensor) -> None:
-        """(Re)allocate the in-progress traces, ``(2, num_envs, L)``: row 0 Q̂, row 1 G."""
+        """(Re)allocate the in-progress episode state for ``traces.shape[1]`` envs.
+
+        ``episode_traces`` ``(2, num_envs, L)``: row 0 Q̂, row 1 G; ``episode_return_sums``:
+        each episode's return so far; ``episode_first_stop``: the step the rule first said
+        stop (-1: not yet).
+        """
+        num_envs = traces.shape[1]
         self.register_buffer("episode_traces", traces)
-        self._traces = traces.numpy()  # the hot path writes through this view
-        self._env_index = np.arange(traces.shape[1])
+        self.register_buffer("episode_return_sums", torch.zeros(num_envs, dtype=torch.float64))
+        self.register_buffer("episode_first_stop", torch.full((num_envs,), -1, dtype=torch.long))
+        self._bind_views()
+
+    def _bind_views(self) -> None:
+        # The hot path reads and writes the buffers through NumPy views.
+        self._traces = self.episode_traces.numpy()
+        self._return_sums = self.episode_return_sums.numpy()
+        self._first_stop = self.episode_first_stop.numpy()
+        self._env_index = np.arange(self._traces.shape[1])
+
+    def shadow_view(self) -> LEAST:
+        """A shadow transform that judges with this transform's reflection sets, read-only.
+
+        The view takes this transform's rule (its options and its value hook), is active
+        when this transform is, and writes ``("least", "would_stop")`` without ever
+        cutting; it pushes nothing into the shared reflection sets and never resizes them.
+        Put it on another env (the evaluation env) to see which of that env's episodes
+        LEAST would cut now. Its own counters and :attr:`stop_step_counts` describe the
+        episodes it saw. The view holds a plain reference to this transform: use it in the
+        same process (not in a ``ParallelEnv`` worker).
+
+        Examples:
+            >>> train = LEAST(None, max_episode_steps=10, init_episodes=2)
+            >>> view = train.shadow_view()
+            >>> view.shadow, view.reflection_set is train.reflection_set
+            (True, True)
+        """
+        if self._source is not None:
+            raise ValueError("shadow_view() of a shadow view: take the view of the transform it judges with")
+        rs = self.reflection_set
+        view = LEAST(
+            self.value_hook,
+            max_episode_steps=self.max_episode_steps,
+            start_frames=self.start_frames,
+            init_episodes=1,
+            max_episodes=1,
+            omega_scale=self.omega_scale,
+            statistic=self.statistic,
+            use_td_weight=self.use_td_weight,
+            clip=self.clip,
+            omega_band=self.omega_band,
+            entropy_gamma=None,
+            noise_window=self.noise_window,
+            early_step=self.early_step,
+            shadow=True,
+            step_count_key=self.step_count_key,
+            done_key=self.done_key,
+            truncated_key=self.truncated_key,
+            terminated_key=self.terminated_key,
+            reward_key=self.reward_key,
+        )
+        # Not a submodule: the view's state_dict and device moves leave the shared sets alone.
+        del view.reflection_set
+        object.__setattr__(view, "reflection_set", rs)
+        object.__setattr__(view, "_source", self)
+        return view
 
     # -- specs ---------------------------------------------------------------------------------
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
@@ -296,6 +425,8 @@ class LEAST(Transform):
             shape=observation_spec.shape,
             device=device,
         )
+        if self.shadow:
+            observation_spec[LEAST_KEYS.would_stop] = Categorical(2, shape=shape, dtype=torch.bool, device=device)
         return observation_spec
 
     def transform_done_spec(self, done_spec: Composite) -> Composite:
@@ -319,16 +450,22 @@ class LEAST(Transform):
         if self._traces.shape[1] != num_envs:
             self._set_traces(torch.full((2, num_envs, self.max_episode_steps), math.nan))
         reset = None if tensordict is None else tensordict.get("_reset", None)
-        traces = self._traces
         if reset is None:
-            traces.fill(math.nan)
+            envs = slice(None)
         else:
             # An episode that ends with done was stored at its last step; what remains is
             # an unfinished episode the caller abandoned, so it is dropped.
-            traces[:, _numpy(reset).reshape(num_envs)] = math.nan
+            envs = _numpy(reset).reshape(num_envs)
+        self._clear_episodes(envs)
         nan = np.full(num_envs, math.nan, dtype=np.float32)
-        self._write_outputs(tensordict_reset, nan, nan, nan, np.zeros(num_envs, dtype=bool))
+        no = np.zeros(num_envs, dtype=bool)
+        self._write_outputs(tensordict_reset, nan, nan, nan, no, no)
         return tensordict_reset
+
+    def _clear_episodes(self, envs) -> None:
+        self._traces[:, envs] = math.nan
+        self._return_sums[envs] = 0.0
+        self._first_stop[envs] = -1
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         num_envs = next_tensordict.batch_size.numel()
@@ -366,15 +503,24 @@ class LEAST(Transform):
                 "or raise max_episode_steps."
             )
         traces[:, self._env_index, step] = values
+        reward = next_tensordict.get(self.reward_key, None)
+        if reward is None:  # no reward at this key: the returns are unknown
+            self._return_sums[:] = math.nan
+        else:
+            self._return_sums += _numpy(reward).reshape(num_envs)
 
         if self._active_latch or self.active:
-            if not self._active_latch:  # once active, always active (Module.__setattr__ is slow)
+            if not self._active_latch and self._source is None:
+                # once active, always active (Module.__setattr__ is slow); a view follows its source
                 self._active_latch = True
             threshold = self._threshold(step, values[0], values[1])
-            stopped = stop_decision(values[0], threshold)
+            decision = stop_decision(values[0], threshold)
+            first_stop = self._first_stop
+            first_stop[:] = np.where(decision & (first_stop < 0), step, first_stop)
         else:
             threshold = np.full(num_envs, math.nan, dtype=np.float32)
-            stopped = np.zeros(num_envs, dtype=bool)
+            decision = np.zeros(num_envs, dtype=bool)
+        stopped = np.zeros(num_envs, dtype=bool) if self.shadow else decision
 
         finished = _numpy(next_tensordict[self.done_key]).reshape(num_envs) | stopped
         if finished.any():
@@ -383,11 +529,15 @@ class LEAST(Transform):
             self._store_finished(finished, step, stopped)
 
         self.counters.frames_seen += num_envs
-        if self.entropy_gamma is not None and self.counters.frames_seen >= self.counters.next_entropy_frame:
+        if (
+            self.entropy_gamma is not None
+            and self._source is None
+            and self.counters.frames_seen >= self.counters.next_entropy_frame
+        ):
             self._update_active_size()
             self.counters.next_entropy_frame = (self.counters.frames_seen // self.entropy_every + 1) * self.entropy_every
 
-        self._write_outputs(next_tensordict, values[0], values[1], threshold, stopped)
+        self._write_outputs(next_tensordict, values[0], values[1], threshold, stopped, decision)
         return next_tensordict
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -400,20 +550,17 @@ class LEAST(Transform):
         if fn(torch.zeros(())).device.type != "cpu":
             return self
         super()._apply(fn, recurse)
-        self._set_traces(self.episode_traces)
+        self._bind_views()
         return self
 
     # -- internals -----------------------------------------------------------------------------
     def _threshold(self, step: np.ndarray, q: np.ndarray, td_error: np.ndarray) -> np.ndarray:
         stats = self.reflection_set.statistics(step, self.statistic)
-        omega = (
-            loss_ratio_weight(stats.td_error_center, td_error, self.omega_scale)
-            if self.use_td_weight
-            else None
+        return rule_threshold(
+            stats.q_center, stats.q_min, stats.q_max, stats.td_error_center, td_error,
+            omega_scale=self.omega_scale, use_td_weight=self.use_td_weight, clip=self.clip,
+            omega_band=self.omega_band,
         )
-        if self.clip_threshold:
-            return stop_threshold(stats.q_center, omega, stats.q_min, stats.q_max)
-        return stop_threshold(stats.q_center, omega)
 
     def _cut(self, next_tensordict: TensorDictBase, stopped: np.ndarray, step: np.ndarray) -> None:
         """Truncate (never terminate) the episodes LEAST stops."""
@@ -421,14 +568,21 @@ class LEAST(Transform):
         for key in (self.truncated_key, self.done_key):
             next_tensordict.set(key, next_tensordict[key] | stopped_out)
         self.counters.num_cuts += int(stopped.sum())
-        self.counters.frames_saved += int((self.max_episode_steps - 1 - step[stopped]).sum())
+        self.counters.frames_to_time_limit += int((self.max_episode_steps - 1 - step[stopped]).sum())
 
     def _store_finished(self, finished: np.ndarray, step: np.ndarray, stopped: np.ndarray) -> None:
         """Push the episodes that ended this step and record whether each was cut early."""
         envs = np.flatnonzero(finished)
         traces = self._traces
-        self.reflection_set.push(traces[0, envs], traces[1, envs], step[envs] + 1)
-        traces[:, envs] = math.nan
+        first_stop = self._first_stop[envs]
+        flagged = first_stop[first_stop >= 0]
+        if flagged.size:
+            np.add.at(self.stop_step_counts.numpy(), flagged, 1)
+            if self.shadow:
+                self.counters.num_would_cut += int(flagged.size)
+        if self._source is None:  # a shadow view never writes into the sets it shares
+            self.reflection_set.push(traces[0, envs], traces[1, envs], step[envs] + 1, self._return_sums[envs])
+        self._clear_episodes(envs)
         early = stopped[envs] & (step[envs] < self.early_step)
         num_finished = early.size
         self.counters.episodes_seen += num_finished
@@ -471,6 +625,7 @@ class LEAST(Transform):
         td_error: np.ndarray,
         threshold: np.ndarray,
         stopped: np.ndarray,
+        would_stop: np.ndarray,
     ) -> None:
         shape = (*tensordict.batch_size, 1)
         device = tensordict.device
@@ -482,6 +637,8 @@ class LEAST(Transform):
             # a fresh array per step: downstream code may write into the tensors it is given
             LEAST_KEYS.stop_rate[1]: np.full(shape, self._stop_rate_value(), dtype=np.float32),
         }
+        if self.shadow:
+            outputs[LEAST_KEYS.would_stop[1]] = would_stop
         outputs = {key: torch.from_numpy(np.array(value, copy=False).reshape(shape)) for key, value in outputs.items()}
         if device is not None and device.type != "cpu":
             outputs = {key: value.to(device) for key, value in outputs.items()}
@@ -493,8 +650,9 @@ class LEAST(Transform):
 
     def __repr__(self) -> str:
         rs = self.reflection_set
+        mode = ", shadow view" if self._source is not None else ", shadow" if self.shadow else ""
         return (
-            f"{type(self).__name__}(max_episode_steps={self.max_episode_steps}, "
+            f"{type(self).__name__}(max_episode_steps={self.max_episode_steps}, clip={self.clip!r}{mode}, "
             f"start_frames={self.start_frames}, active={self.active}, stored={rs.num_stored}, "
             f"active_size={rs.active_size}/{rs.max_episodes}, cuts={self.counters.num_cuts}, "
             f"stop_rate={self.stop_rate:.3f})"

@@ -9,7 +9,10 @@ max_episodes: null       # capacity of the reflection sets (largest active size)
 omega_scale: null        # scale of the loss ratio ω; null: the task's (0.5; SAC/REDQ Humanoid 0.7, SAC HalfCheetah 0.6)
 statistic: median        # ε and the TD-error centre: median (paper) or mean (ablation of Fig. q_line)
 use_td_weight: true      # weight ε by ω = omega_scale · median(B_G) / G (Eq. 2); false: Q-only rule τ = ε (Eq. 1)
-clip_threshold: true     # clip τ to the step's [min, max] of B_Q (Appendix B)
+clip: band               # bound of τ (DESIGN §3): band clips ω to omega_band, so τ ∈ [0.25 ε, 0.75 ε] (ε < 0:
+                         # [ε/0.25, ε/0.75]); column clips τ to the step's [min, max] of B_Q (the first version's
+                         # rule, an ablation); none leaves Eq. 2 unbounded
+omega_band: [0.25, 0.75] # (low, high) of the band, 0 < low <= high (Appendix B's 0.25 / 0.75 × median Q)
 q_reduction: min         # Q̂ from the critics: min (clipped double Q, the paper's footnote) or mean
 entropy_gamma: 0.05      # γ of the entropy-aware resizing (§3.2.3); null disables resizing
 entropy_every: 1000      # frames between two entropy measurements of B_Q

@@ -1,0 +1,13 @@
+- env.name=pointmaze-small
+- least.enabled=false
+- seed=0
+- num_threads=1
+- collector.total_frames=200000
+- collector.init_random_frames=2000
+- collector.frames_per_batch=500
+- logger.eval_every=5000
+- logger.eval_episodes=10
+- logger.log_every=2
+- checkpoint.every=10000
+- checkpoint.save_buffer=true
+- logger.log_dir=results/pointmaze_budget/small_vanilla_seed0
