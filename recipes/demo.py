@@ -2,15 +2,19 @@
 
 Runs ``recipes/sac_least.py`` twice from the same seed — LEAST off (vanilla SAC) and on — side
 by side (one process each, one thread each: that is what a 2-core machine runs best), then runs
-the report (:mod:`torchrl_least.report`) on their run folders — learning curves, frames saved,
-the noise schedule, final positions, ... in ``runs/demo/report.md`` and its PNGs — and prints a
-one-line summary.
+the report (:mod:`torchrl_least.report`) on their run folders — learning curves, what LEAST cut
+and when, the would-cut vs kept returns of the shadow evaluation, final positions, ... in
+``runs/demo/report.md`` and its PNGs — and prints a one-line summary: the final scores, the share
+of training episodes LEAST cut and at which step, and, from the shadow evaluation (a view of the
+training LEAST that never cuts), the mean return of the evaluation episodes it would have cut
+beside those it would have kept. That last pair says whether LEAST picks the poor trajectories,
+even at a budget where neither agent reaches the goal.
 
     python recipes/demo.py                  # ~5 minutes on 2 CPU cores
     python recipes/demo.py --frames 50000   # longer, closer to the paper's regime
 
 The budget is far below the paper's 1e6 frames: the demo shows the machinery end to end
-(cuts, frames saved, the noise schedule, the evaluation score), not the paper's final numbers.
+(cuts, the noise schedule, the evaluation score), not the paper's final numbers.
 """
 
 from __future__ import annotations
@@ -62,6 +66,33 @@ def last(metrics: dict, name: str, default=float("nan")) -> float:
     return float(values[-1, 1]) if values is not None and len(values) else default
 
 
+def mean_from(metrics: dict, name: str, start: int) -> float:
+    """The mean of a metric's logged values from frame ``start`` on (NaN if none)."""
+    values = metrics.get(name)
+    if values is None:
+        return float("nan")
+    values = values[values[:, 0] >= start, 1]
+    return float(values.mean()) if len(values) else float("nan")
+
+
+def least_summary(least: dict, run_dir: Path, start: int) -> str:
+    """What LEAST cut in training and what its shadow said of the evaluation episodes, in one phrase."""
+    from torchrl_least.training import STOP_STEPS_FILE, read_stop_steps
+    from torchrl_least.training.metrics import histogram_median
+
+    steps = run_dir / STOP_STEPS_FILE
+    counts = read_stop_steps(steps) if steps.exists() else None
+    median = f"{histogram_median(counts)}" if counts is not None and counts.sum() else "—"
+    share = mean_from(least, "least/cut_fraction", start)
+    would = mean_from(least, "eval/would_cut_fraction", start)
+    return (
+        f"LEAST cut {last(least, 'least/num_cuts', 0):.0f} training episodes ({100 * share:.0f} % of those "
+        f"after its start, median step {median}) | shadow eval: would cut {100 * would:.0f} % of eval "
+        f"episodes, return {mean_from(least, 'eval/would_cut_return', start):.0f} (would-cut) vs "
+        f"{mean_from(least, 'eval/kept_return', start):.0f} (kept)"
+    )
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=12_000, help="frames per agent")
@@ -84,12 +115,13 @@ def main() -> int:
             print(f"[demo] {label} failed; its log: {args.out / (label.replace('+', '_').lower() + '.log')}")
         return 1
     report = write_report(args.out, args.out, reps=REPORT_REPS)  # learning_curves.png and the other figures
+    least_dir = args.out / "sac_least"
     vanilla, least = (read_scalars(args.out / label.replace("+", "_").lower()) for label in VARIANTS)
     print(
         f"[demo] {args.frames} frames in {time.perf_counter() - start:.0f} s | final normalized score: "
         f"SAC {last(vanilla, 'eval/normalized_score'):.1f}, SAC+LEAST {last(least, 'eval/normalized_score'):.1f} "
-        f"| LEAST cut {last(least, 'least/num_cuts', 0):.0f} episodes, saved {last(least, 'least/frames_saved', 0):.0f} "
-        f"frames | plot: {args.out / 'learning_curves.png'} | report: {report}"
+        f"| {least_summary(least, least_dir, args.start_frames)} "
+        f"| plot: {args.out / 'learning_curves.png'} | report: {report}"
     )
     return 0
 

@@ -34,6 +34,7 @@ from torchrl_least.drqv2.config import ALGORITHM, resolve_drq_config
 from torchrl_least.drqv2.envs import setup_rendering
 from torchrl_least.training import (
     BatchMetrics,
+    LeastRunFiles,
     LossMeter,
     Throughput,
     critic_fau,
@@ -66,8 +67,8 @@ def main(cfg: DictConfig) -> None:
     least = make_least(cfg, agent.loss)
     if least is not None:
         train_env.append_transform(least)
-        # LEAST: a shadow view on the eval env flags the episodes the rule would cut now, never cutting them
-        eval_env.append_transform(least.shadow_view())
+    # LEAST: a shadow view judges each evaluation episode with the training rule and sets, never cutting it
+    shadow = least.shadow_view() if least is not None else None
     # LEAST: σ* = DrQ-v2's std schedule, raised with the stop rate β (σ = σ* without LEAST: vanilla DrQ-v2).
     noise = make_noise(cfg, action_spec)
     policy = make_policy(agent, noise)
@@ -86,6 +87,8 @@ def main(cfg: DictConfig) -> None:
     collector = make_collector(cfg, train_env, policy, frames_done=counters.frames)
     # LEAST: Q̂ and TD error of the last collected transitions, saved at logger.snapshot_frames (vanilla too)
     snapshots = make_replay_snapshot(cfg, least, agent.loss, counters.frames)
+    # LEAST: the cut-step histogram and the reflection set at LEAST's start, beside the logs
+    least_files = LeastRunFiles(least, cfg.logger.log_dir)
 
     seed_steps = steps(cfg, cfg.collector.init_random_frames)
     batch_metrics, loss_meter, timer = BatchMetrics(least), LossMeter(), Throughput()
@@ -100,6 +103,7 @@ def main(cfg: DictConfig) -> None:
         counters.batches += 1
         batch_metrics.update(batch, random_actions)  # LEAST: also the batch's cuts and thresholds
         snapshots.update(batch, counters.frames)
+        least_files.update(counters.frames)
         replay_buffer.extend(batch)  # keeps the newest frame, action, reward and ends: never LEAST's diagnostics
 
         # One update every `update_every` agent steps once the seed frames are collected, as DrQ-v2.
@@ -122,7 +126,7 @@ def main(cfg: DictConfig) -> None:
             metrics.update(batch_metrics.compute() | loss_meter.compute() | timer.compute())
             metrics["train/stddev"] = schedule(agent_step)
         if next_eval is not None and counters.frames >= next_eval:
-            metrics.update(evaluate(eval_env, agent.eval_actor, cfg.logger.eval_episodes, cfg.env.max_episode_steps))
+            metrics.update(evaluate(eval_env, agent.eval_actor, cfg.logger.eval_episodes, cfg.env.max_episode_steps, shadow=shadow))
             metrics.update(critic_fau(agent.loss, replay_buffer))  # train/critic_fau: active units of Q1
             next_eval = next_multiple(counters.frames, cfg.logger.eval_every)
         log_metrics(logger, metrics, counters.frames, pbar)
@@ -136,6 +140,7 @@ def main(cfg: DictConfig) -> None:
     summary = batch_metrics.compute() | loss_meter.compute() | timer.summary()
     if device.type == "cuda":
         summary["time/cuda_max_memory_gb"] = torch.cuda.max_memory_allocated(device) / 2**30
+    least_files.update(counters.frames, final=True)
     finish_run(checkpointer, counters, parts, replay_buffer, logger, summary)
 
 

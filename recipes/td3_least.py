@@ -23,6 +23,7 @@ from torchrl_least.training import (
     OBSERVATION_KEY,
     REPLAY_EXCLUDED_KEYS,
     BatchMetrics,
+    LeastRunFiles,
     LossMeter,
     Throughput,
     critic_fau,
@@ -131,8 +132,8 @@ def main(cfg: DictConfig) -> None:
     least = make_least(cfg, loss_module)
     if least is not None:
         train_env.append_transform(least)
-        # LEAST: a shadow view on the eval env flags the episodes the rule would cut now, never cutting them
-        eval_env.append_transform(least.shadow_view())
+    # LEAST: a shadow view judges each evaluation episode with the training rule and sets, never cutting it
+    shadow = least.shadow_view() if least is not None else None
     # LEAST: Gaussian exploration whose σ rises with the stop rate β (σ = σ* = 0.1 without LEAST: vanilla TD3).
     noise = make_noise(cfg, action_spec, device)
     policy = TensorDictSequential(actor, noise)
@@ -150,6 +151,8 @@ def main(cfg: DictConfig) -> None:
     collector = make_collector(cfg, train_env, policy, frames_done=counters.frames)
     # LEAST: Q̂ and TD error of the last collected transitions, saved at logger.snapshot_frames (vanilla too)
     snapshots = make_replay_snapshot(cfg, least, loss_module, counters.frames)
+    # LEAST: the cut-step histogram and the reflection set at LEAST's start, beside the logs
+    least_files = LeastRunFiles(least, cfg.logger.log_dir)
 
     # The update step: TorchRL's TD3 loss, evaluated through fused forwards when the networks allow.
     update = maybe_compile(
@@ -168,6 +171,7 @@ def main(cfg: DictConfig) -> None:
         counters.batches += 1
         batch_metrics.update(batch, random_actions)  # LEAST: also the batch's cuts and thresholds
         snapshots.update(batch, counters.frames)
+        least_files.update(counters.frames)
         replay_buffer.extend(batch.reshape(-1).exclude(*REPLAY_EXCLUDED_KEYS))
 
         trained = counters.frames >= cfg.collector.init_random_frames
@@ -185,7 +189,7 @@ def main(cfg: DictConfig) -> None:
             metrics.update(batch_metrics.compute() | loss_meter.compute() | timer.compute())
         if next_eval is not None and counters.frames >= next_eval:
             metrics.update(evaluate(eval_env, actor, cfg.logger.eval_episodes, cfg.env.max_episode_steps, cfg.env.name,
-                                    log_dir=cfg.logger.log_dir, frames=counters.frames))  # mazes: final (x, y)
+                                    log_dir=cfg.logger.log_dir, frames=counters.frames, shadow=shadow))  # mazes: final (x, y)
             metrics.update(critic_fau(loss_module, replay_buffer))  # train/critic_fau: the first critic's active units
             next_eval = next_multiple(counters.frames, cfg.logger.eval_every)
         log_metrics(logger, metrics, counters.frames, pbar)
@@ -196,6 +200,7 @@ def main(cfg: DictConfig) -> None:
     pbar.close()
     collector.shutdown()
     eval_env.close()
+    least_files.update(counters.frames, final=True)
     finish_run(checkpointer, counters, parts, replay_buffer, logger,
                batch_metrics.compute() | loss_meter.compute() | timer.summary())
 

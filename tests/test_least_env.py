@@ -33,6 +33,30 @@ def test_check_env_specs_halfcheetah_with_value_hook():
     assert torch.isnan(rollout["next", LEAST_KEYS.threshold]).all()  # not active yet
 
 
+def test_shadow_view_on_a_second_env_passes_check_env_specs_and_judge_agrees_with_its_steps():
+    torch.manual_seed(0)
+    train_base, eval_base = cheetah(), cheetah()
+    hook = LEASTValueHook.from_loss(make_td3_loss(17, 6, train_base.action_spec))
+    least = LEAST(hook, max_episode_steps=20, init_episodes=2, entropy_gamma=None)
+    train = TransformedEnv(train_base, Compose(DoubleToFloat(), StepCounter(20), least))
+    train.set_seed(0)
+    train.rollout(100, break_when_any_done=False)
+    assert least.active and least.reflection_set.num_stored >= 2
+    stored = least.reflection_set.history.clone()
+    view = least.shadow_view()
+    watched = TransformedEnv(eval_base, Compose(DoubleToFloat(), StepCounter(20), view))
+    check_env_specs(watched, seed=0)
+    assert LEAST_KEYS.would_stop in watched.observation_spec.keys(True)
+    assert LEAST_KEYS.would_stop not in train.observation_spec.keys(True)
+    rollout = watched.rollout(60, break_when_any_done=False)
+    would_stop = rollout["next", LEAST_KEYS.would_stop]
+    assert would_stop.shape == (60, 1) and not rollout["next", LEAST_KEYS.stopped].any()
+    assert rollout["next", "step_count"].max() == 20  # episodes run to the time limit, never cut
+    assert torch.equal(view.judge(rollout), would_stop)
+    assert 0 < would_stop.sum() < 60  # both decisions occur
+    torch.testing.assert_close(least.reflection_set.history, stored, rtol=0, atol=0, equal_nan=True)
+
+
 @pytest.mark.parametrize("batched_env", [SerialEnv, ParallelEnv])
 def test_check_env_specs_batched(batched_env):
     base = batched_env(2, cheetah)
@@ -71,7 +95,8 @@ def test_partial_reset_one_env_cut_the_other_goes_on():
     counts = rollout["next", "step_count"].squeeze(-1)
     assert counts[1].tolist() == [t % 10 + 1 for t in range(steps)]
     assert counts[0, 20:30].tolist() == [1, 2, 3, 4, 5, 6, 1, 2, 3, 4]
-    assert least.num_cuts == 1 and least.frames_saved == 10 - 6
+    assert least.num_cuts == 1 and least.frames_to_time_limit == 10 - 6
+    assert least.stop_step_counts[5] == 1 and least.stop_step_counts.sum() == 1
     # the reflection set saw both full episodes and the cut one
     assert least.episodes_seen == 4 + 3 + 1
     env.close()
@@ -159,8 +184,9 @@ def test_forward_outside_env_is_refused():
 def test_stop_rate_is_written_at_reset_and_read_by_policy():
     q_stream = torch.ones(29, 1)
     # episode 1 fills the set (t 0-9); episodes 2-4 are cut at their 3rd step; episode 5 runs in full
-    # (each lower than the last: with one active episode, the last cut sets the bar)
-    q_stream[[12, 15, 18], 0] = torch.tensor([-100.0, -200.0, -300.0])
+    # (each 10× lower than the last: with one active episode, the last cut sets the bar, and the band
+    # puts τ at 1.33 to 4 times a negative ε)
+    q_stream[[12, 15, 18], 0] = torch.tensor([-100.0, -1000.0, -10000.0])
     env, least = scripted_env(1, q_stream, max_steps=10, init_episodes=1, max_episodes=4, entropy_gamma=None,
                               noise_window=4, early_step=5)
     rollout = env.rollout(29, break_when_any_done=False)

@@ -370,6 +370,17 @@ def test_shadow_view_judges_with_the_shared_sets_and_never_changes_them():
         expected[t, b] = bool(np.isfinite(tau) and np.isfinite(q_view[t, b]) and q_view[t, b] < tau)
     np.testing.assert_array_equal(watched["would"], expected)
     assert 0 < watched["would"].sum() and not watched["stop"].any()
+    # judge(): the same decisions for the whole recorded stream at once, and still no change to the sets
+    recorded = TensorDict({"next": TensorDict({
+        "step_count": torch.from_numpy(watched["step"] + 1).unsqueeze(-1),
+        LEAST_KEYS.q: torch.from_numpy(q_view).unsqueeze(-1),
+        LEAST_KEYS.td_error: torch.from_numpy(td_view).unsqueeze(-1),
+    }, batch_size=q_view.shape)}, batch_size=q_view.shape)
+    judged = view.judge(recorded)
+    assert judged.shape == (*q_view.shape, 1) and judged.dtype == torch.bool
+    np.testing.assert_array_equal(judged.squeeze(-1).numpy(), watched["would"])
+    np.testing.assert_array_equal(train.judge(recorded).numpy(), judged.numpy())  # the source judges alike
+    assert torch.equal(train.reflection_set.history.nan_to_num(7.0), before["reflection_set.history"].nan_to_num(7.0))
     assert view.frames_seen == 800 * 3 and view.num_would_cut > 0
     with pytest.raises(ValueError, match="shadow view"):
         view.shadow_view()

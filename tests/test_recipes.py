@@ -18,13 +18,17 @@ import time
 from pathlib import Path
 
 import hydra
+import numpy as np
 import pytest
 import torch
 
 from torchrl_least.training import (
+    STOP_STEPS_FILE,
     find_checkpoint,
+    find_start_set,
     load_checkpoint,
     make_env,
+    read_stop_steps,
     resolve_config,
     save_checkpoint,
     truncate_csv_scalars,
@@ -67,7 +71,9 @@ LEAST_METRICS = [
     "least/num_cuts",
     "least/stop_rate",
     "least/threshold",
-    "least/frames_saved",
+    "least/frames_to_time_limit",
+    "least/cut_fraction",
+    "eval/would_cut_fraction",
     "least/active_size",
 ]
 
@@ -138,6 +144,19 @@ def test_td3_smoke_logs_cuts_eval_checkpoints_and_resumes(tmp_path):
         assert scalars(log_dir, name), name
     assert scalars(log_dir, "least/num_cuts")[-1][1] > 0, "LEAST never cut"
     assert max(value for _, value in scalars(log_dir, "least/cuts")) > 0
+    # The cut diagnostics: the histogram counts every cut, the start set holds the active episodes,
+    # and the shadow evaluation judged the evaluation episodes.
+    stop_steps = read_stop_steps(log_dir / STOP_STEPS_FILE)
+    assert stop_steps.sum() == scalars(log_dir, "least/num_cuts")[-1][1] and len(stop_steps) == 50
+    assert torch.equal(torch.from_numpy(stop_steps), load_checkpoint(checkpoints(log_dir)[-1])["state_dicts"]["least"]
+                       ["stop_step_counts"])
+    start_set = find_start_set(log_dir)
+    assert start_set is not None and int(start_set.stem.rsplit("_", 1)[1]) >= 300  # least.start_frames
+    with np.load(start_set) as data:
+        assert data["q"].shape[1] == 50 and len(data["lengths"]) == len(data["returns"]) >= 2
+        assert np.isfinite(data["returns"]).all()
+    would_cut = [value for _, value in scalars(log_dir, "eval/would_cut_fraction")]
+    assert len(would_cut) == 2 and all(0.0 <= value <= 1.0 for value in would_cut)
     assert [step for step, _ in scalars(log_dir, "eval/episode_return")] == [500, 1000]
     assert [step for step, _ in scalars(log_dir, "train/sigma")][-1] == 1000
     saved = checkpoints(log_dir)
@@ -259,7 +278,7 @@ def test_sigkill_then_resume_ends_at_total_frames(tmp_path):
     saved_least = saved["state_dicts"]["least"]["_extra_state"]
     assert restored["least/num_cuts"] == saved_least["num_cuts"]
     assert restored["least/episodes"] == saved_least["episodes_seen"]
-    assert restored["least/frames_saved"] == saved_least["frames_saved"]
+    assert restored["least/frames_to_time_limit"] == saved_least["frames_to_time_limit"]
     final = load_checkpoint(checkpoints(log_dir)[-1])
     assert final["counters"]["frames"] == total
     assert final["state_dicts"]["least"]["_extra_state"]["frames_seen"] == total

@@ -33,6 +33,7 @@ from torchrl_least.analysis import (
 )
 from torchrl_least.report import find_runs, group_runs, vanilla_of
 from torchrl_least.training import resolve_config
+from torchrl_least.training.diagnostics import STOP_STEPS_FILE, write_stop_steps
 from torchrl_least.training.metrics import append_eval_positions
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,7 +55,10 @@ CURVES = {
     ("pointmaze-medium", "least", 0): [0, 10, 20, 20],
     ("pointmaze-medium", "least", 1): [20, 40, 50, 60],  # mean 10, ...: reaches 10 at 1000
 }
-VARIANTS = {"vanilla": ["least.enabled=false"], "least": [], "q_only": ["least.use_td_weight=false"]}
+VARIANTS = {"vanilla": ["least.enabled=false"], "least": ["least.start_frames=2000"],
+            "q_only": ["least.use_td_weight=false", "least.start_frames=2000"]}
+# Cut-step histograms (count per step) of the LEAST runs of the small maze, as the recipes write them.
+STOP_STEPS = {0: [0, 2, 0, 1], 1: [0, 0, 3]}  # pooled [0, 2, 3, 1]: median step 2
 
 
 def compose(algorithm: str, overrides: list[str]):
@@ -72,10 +76,15 @@ def write_run(folder: Path, task: str, variant: str, seed: int, scores: list[flo
     for i, (frames, score) in enumerate(zip(FRAMES, scores)):
         metrics = {"eval/normalized_score": float(score), "eval/episode_return": -10.0 + i,
                    "train/critic_fau": 0.5 - 0.05 * i}
+        metrics["train/episode_length"] = 50.0 - 10 * i * least
         if least:
-            metrics |= {"least/stop_rate": 0.1 * i, "least/num_cuts": 10.0 * i, "least/frames_saved": 100.0 * i,
-                        "train/sigma": 0.01 * i}
+            metrics |= {"least/stop_rate": 0.1 * i, "least/num_cuts": 10.0 * i, "least/frames_to_time_limit": 100.0 * i,
+                        "train/sigma": 0.01 * i, "least/cut_fraction": 0.25 * i, "least/median_cut_step": 5.0,
+                        "eval/would_cut_fraction": 0.2, "eval/would_cut_return": -20.0 + i,
+                        "eval/kept_return": -5.0 + i}
         logger.log_metrics(metrics, step=frames)
+    if task == "pointmaze-small" and variant == "least":
+        write_stop_steps(folder / STOP_STEPS_FILE, STOP_STEPS[seed])
     if task == "pointmaze-small" and seed == 0:
         # The small maze's goal cell is centred at (2, 2), its start at (-2, -2).
         append_eval_positions(folder / "eval_positions.csv", 4000, [[2.0, 2.0], [-2.0, -2.0]] if least else [[-2, -2]])
@@ -121,7 +130,7 @@ def test_report_command_writes_the_figures_and_the_known_numbers(runs_dir, tmp_p
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert f"wrote {out / 'report.md'}" in proc.stdout
     figures = ["learning_curves", "sample_efficiency", "final_scores", "noise_schedule", "least_stats",
-               "replay_quadrants", "maze_heatmaps", "critic_fau"]
+               "cut_steps", "shadow_returns", "replay_quadrants", "maze_heatmaps", "critic_fau"]
     for name in figures:
         assert (out / f"{name}.png").read_bytes()[:8] == PNG, name
         assert f"figure {out / name}.png" in proc.stdout
@@ -141,7 +150,39 @@ def test_report_command_writes_the_figures_and_the_known_numbers(runs_dir, tmp_p
     assert "| pointmaze-small | SAC+LEAST | 1 | 2 | 50.0% |" in report  # half the episodes ended in the goal cell
     assert "| 0 | 0.2 | 10 | 5 | 0.0013 | 0.1000 | 0.1987 |" in report  # SAC's σ(β)
     assert "| pointmaze-small | SAC | 2 | 0.5 | 0.35 |" in report  # FAU, first and last
+    # What LEAST cut: cut share = mean of the windows from start (2000) on, 0.25·{1, 2, 3}; median cut step
+    # per run from its histogram file (1 and 2), else the logged window medians (5); episode length
+    # before → after the start: 50 → mean(40, 30, 20) for LEAST, 50 → 50 for vanilla.
+    assert ("| pointmaze-small | SAC+LEAST | 2 | 0.3 ± 0 | 30 ± 0 | 0.5 ± 0 | 1.5 ± 0.5 | 50 ± 0 → 30 ± 0 "
+            "| 300 ± 0 |") in report
+    assert "| pointmaze-small | SAC | 2 | — | — | — | — | 50 ± 0 → 50 ± 0 | — |" in report
+    assert "| pointmaze-medium | SAC+LEAST | 2 | 0.3 ± 0 | 30 ± 0 | 0.5 ± 0 | 5 ± 0 |" in report
+    # The cut-step histogram, pooled over the two seeds: steps 1, 1, 2, 2, 2, 3.
+    assert "| pointmaze-small | SAC+LEAST | 2 | 6 | 2 | 1 – 3 | 1.00 |" in report
+    # The shadow evaluation: means over the evaluations from the start on (3 per run).
+    assert "| pointmaze-small | SAC+LEAST | 2 | 6 | 0.2 ± 0 | -18 ± 0 | -3 ± 0 |" in report
 
+
+def test_runs_of_the_first_version_read_as_the_column_clip_ablation(tmp_path):
+    """A run saved with ``least.clip_threshold`` and ``least/frames_saved`` groups apart from band runs."""
+    for name, clip in (("band", "band"), ("old", None)):
+        folder = tmp_path / name
+        overrides = ["env.name=pointmaze-small", "seed=0", f"logger.log_dir={folder}", "least.start_frames=2000"]
+        cfg = resolve_config(compose("sac", overrides), "sac", overrides=overrides)
+        folder.mkdir()
+        if clip is None:  # what the first version wrote
+            del cfg.least["clip"], cfg.least["omega_band"]
+            cfg.least.clip_threshold = True
+        OmegaConf.save(cfg, folder / "config.yaml")
+        logger = get_logger("csv", logger_name=str(folder), experiment_name=cfg.logger.exp_name)
+        counter = "least/frames_saved" if clip is None else "least/frames_to_time_limit"
+        logger.log_metrics({"eval/normalized_score": 1.0, "least/num_cuts": 3.0, counter: 7.0}, step=1000)
+    runs, _ = find_runs(tmp_path)
+    old = next(run for run in runs if run.path.name == "old")
+    assert old.config["least.clip"] == "column" and "least.clip_threshold" not in old.config
+    assert old.scalars["least/frames_to_time_limit"][0, 1] == 7.0
+    labels = sorted(group.label for group in group_runs(runs))
+    assert labels == ["SAC+LEAST", "SAC+LEAST (column clip)"]
 
 def test_report_fails_clearly_without_runs(tmp_path):
     from torchrl_least.report import main
@@ -207,10 +248,10 @@ def sweep_points(spec: dict) -> list[list[str]]:
             for i in range(count)]
 
 
-def test_the_papers_ablations_each_have_a_sweep():
+def test_the_papers_ablations_and_the_clip_each_have_a_sweep():
     assert {path.stem for path in SWEEPS} == {
         "omega_scale", "sigma_max", "early_step", "entropy_gamma", "start_frames", "init_episodes", "statistic",
-        "q_only", "no_noise_schedule", "no_resizing",
+        "q_only", "no_noise_schedule", "no_resizing", "clip",
     }
 
 

@@ -221,11 +221,12 @@ def make_replay_buffer(cfg: DictConfig) -> FrameStackReplayBuffer:
 
 
 @torch.no_grad()
-def evaluate(env: EnvBase, actor, episodes: int, max_steps: int) -> dict[str, float]:
+def evaluate(env: EnvBase, actor, episodes: int, max_steps: int, shadow: LEAST | None = None) -> dict[str, float]:
     """Plays ``episodes`` full episodes with the deterministic actor; returns ``eval/...`` metrics.
 
     ``eval/episode_return`` is DMC's episode reward (summed over the repeated frames, up to 1000).
-    With a shadow view of the training LEAST on ``env``, the would-cut metrics of
+    With ``shadow``, a shadow view of the training LEAST, every episode is judged with the
+    training rule (:meth:`~torchrl_least.LEAST.judge`) and the would-cut metrics of
     :func:`torchrl_least.training.metrics.shadow_metrics` are added.
     """
     from torchrl_least.training.metrics import first_would_stop_step, shadow_metrics
@@ -237,6 +238,8 @@ def evaluate(env: EnvBase, actor, episodes: int, max_steps: int) -> dict[str, fl
             rollout = env.rollout(max_steps, actor, auto_cast_to_device=True, break_when_any_done=True)
             returns.append(float(rollout["next", "reward"].sum()))
             lengths.append(rollout.shape[-1])
+            if shadow is not None:
+                rollout.set(("next", *LEAST_KEYS.would_stop), shadow.judge(rollout))
             first = first_would_stop_step(rollout)
             if first is not None:
                 first_would_stop.append(first)

@@ -32,6 +32,7 @@ from torchrl_least.report.runs import (
 )
 from torchrl_least.report.sections import (
     FIGURES,
+    cut_diagnostics_section,
     fau_section,
     final_scores_section,
     learning_curves_section,
@@ -98,6 +99,7 @@ def write_report(
     lines += final_scores_section(groups, out, reps, seed)
     lines += noise_schedule_section(groups, out)
     lines += least_stats_section(groups, out)
+    lines += cut_diagnostics_section(groups, out)
     lines += quadrants_section(groups, out, snapshot_frame)
     lines += maze_heatmaps_section(groups, out)
     lines += fau_section(groups, out)

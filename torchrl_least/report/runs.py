@@ -28,6 +28,8 @@ __all__ = [
     "flatten",
     "group_runs",
     "infer_algorithm",
+    "migrate_config",
+    "migrate_scalars",
     "score_metric",
     "show_value",
     "vanilla_of",
@@ -133,16 +135,40 @@ def find_runs(root: str | Path) -> tuple[list[Run], list[tuple[Path, str]]]:
             continue
         folder = path.parent
         try:
-            config = flatten(OmegaConf.to_container(OmegaConf.load(path)))
+            config = migrate_config(flatten(OmegaConf.to_container(OmegaConf.load(path))))
             if "env.name" not in config:
                 raise ValueError("config.yaml has no env.name")
             algorithm = infer_algorithm(config)
             scalars, source = read_run_scalars(folder)
+            scalars = migrate_scalars(scalars)
         except (OSError, ValueError, KeyError) as err:
             skipped.append((folder, f"{type(err).__name__}: {err}"))
             continue
         runs.append(Run(folder, config, algorithm, scalars, source))
     return runs, skipped
+
+
+_LEGACY_SCALARS = {"least/frames_saved": "least/frames_to_time_limit"}
+
+
+def migrate_config(config: dict[str, Any]) -> dict[str, Any]:
+    """A flattened config of an earlier version, in today's keys (the values it ran with).
+
+    ``least.clip_threshold: true`` was the first version's column clip: such runs read as
+    ``least.clip: column`` (the ablation), so they group apart from the band runs.
+    """
+    config = dict(config)
+    if "least.clip_threshold" in config:
+        legacy = config.pop("least.clip_threshold")
+        config.setdefault("least.clip", "column" if legacy else "none")
+    if "least.clip" in config:
+        config.setdefault("least.omega_band", (0.25, 0.75))
+    return config
+
+
+def migrate_scalars(scalars: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """A run's scalars with metrics an earlier version logged under another name renamed."""
+    return {_LEGACY_SCALARS.get(name, name): values for name, values in scalars.items()}
 
 
 def _matches(key: str, prefixes: Sequence[str]) -> bool:
@@ -191,6 +217,10 @@ def _ablation_name(key: str, value: Any) -> str | None:
         return None if value else "Q-only"
     if key == "least.statistic":
         return None if value == "median" else str(value)
+    if key == "least.clip":
+        return None if value == "band" else f"{value} clip" if value == "column" else "no clip"
+    if key == "least.omega_band" and tuple(value) == (0.25, 0.75):
+        return None
     if key == "least.entropy_gamma" and value is None:
         return "no resizing"
     if key == "noise.offset" and isinstance(value, (int, float)) and value >= _NO_SCHEDULE_OFFSET:

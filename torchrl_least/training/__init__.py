@@ -38,6 +38,12 @@ from torchrl_least.training.checkpoint import (
     truncate_csv_scalars,
 )
 from torchrl_least.training.config import resolve_config, validate_config
+from torchrl_least.training.diagnostics import (
+    STOP_STEPS_FILE,
+    LeastRunFiles,
+    find_start_set,
+    read_stop_steps,
+)
 from torchrl_least.training.metrics import (
     EVAL_POSITIONS_FILE,
     BatchMetrics,
@@ -72,6 +78,10 @@ __all__ = [
     "EARLY_STEP_FRACTION",
     "ENV_PRESETS",
     "EVAL_POSITIONS_FILE",
+    "STOP_STEPS_FILE",
+    "LeastRunFiles",
+    "find_start_set",
+    "read_stop_steps",
     "OBSERVATION_KEY",
     "PAPER_BUDGET",
     "REPLAY_EXCLUDED_KEYS",

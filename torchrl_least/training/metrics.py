@@ -344,12 +344,15 @@ def evaluate(
     env_name: str,
     log_dir: str | os.PathLike | None = None,
     frames: int | None = None,
+    shadow: LEAST | None = None,
 ) -> dict[str, float]:
     """Plays ``episodes`` full episodes with the deterministic actor; returns ``eval/...`` metrics.
 
-    Each episode runs until done (termination or the env's time limit). When ``env`` carries
-    a shadow view of the training LEAST (:meth:`~torchrl_least.LEAST.shadow_view`, which
-    never cuts), the rollouts hold ``("least", "would_stop")`` and the metrics tell whether
+    Each episode runs until done (termination or the env's time limit). With ``shadow``, a
+    shadow view of the training LEAST (:meth:`~torchrl_least.LEAST.shadow_view`, which never
+    cuts), each finished episode is judged with the training rule and reflection sets
+    (:meth:`~torchrl_least.LEAST.judge`, in one batched pass), and so is an episode whose env
+    carries a shadow transform (its ``("least", "would_stop")``): the metrics then tell whether
     the rule flags the episodes that end poorly: ``eval/would_cut_fraction`` (the share of the
     episodes LEAST would have cut), ``eval/would_cut_return`` and ``eval/kept_return`` (the
     mean full return of those it would have cut and of the others; absent when none) and
@@ -367,6 +370,7 @@ def evaluate(
         env_name: the task, to know whether it is a maze.
         log_dir: the run folder to append the mazes' final positions to; ``None``: not saved.
         frames: the training frames of this evaluation (the positions file's first column).
+        shadow: the LEAST transform (a shadow view of the training one) that judges the episodes.
     """
     if log_dir is not None and frames is None:
         raise ValueError("frames must be given with log_dir: it is the positions file's first column")
@@ -379,6 +383,8 @@ def evaluate(
             rollout = env.rollout(max_steps, actor, auto_cast_to_device=True, break_when_any_done=True)
             returns.append(rollout["next", "reward"].sum())
             lengths.append(rollout.shape[-1])
+            if shadow is not None:
+                rollout.set(("next", *LEAST_KEYS.would_stop), shadow.judge(rollout))
             first = first_would_stop_step(rollout)
             if first is not None:
                 first_would_stop.append(first)

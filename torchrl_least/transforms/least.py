@@ -542,8 +542,49 @@ class LEAST(Transform):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         raise RuntimeError(
-            "LEAST decides inside an env step; use it in a TransformedEnv, not on stored data."
+            "LEAST decides inside an env step; use it in a TransformedEnv, not on stored data "
+            "(LEAST.judge(rollout) replays the rule on recorded transitions)."
         )
+
+    @torch.no_grad()
+    def judge(self, rollout: TensorDictBase) -> Tensor:
+        """The rule's decision at every transition of ``rollout``, all at once; changes nothing.
+
+        ``rollout`` holds transitions as an env step gives them (any batch shape: an
+        ``env.rollout(...)`` result): root observation and action, ``("next", ...)`` reward,
+        observation, terminated and step count; with ``value_hook=None``, the
+        ``("next", "least", "q")`` / ``("next", "least", "td_error")`` values instead. Each
+        transition is judged with the reflection sets as they are now (for a shadow view, its
+        source's), exactly as a step of a shadow transform would judge it: nothing is pushed,
+        counted or cut.
+
+        Why: a shadow transform on an env pays the value hook's two small forwards at every
+        step; judging a finished evaluation episode in one batched forward costs a fraction
+        of that (``benchmarks/README.md``), and the decisions are the same, since the sets do
+        not change while an evaluation runs.
+
+        Returns:
+            a bool tensor of shape ``(*rollout.batch_size, 1)``: ``True`` where the rule says stop.
+        """
+        shape = rollout.batch_size
+        flat = rollout.reshape(-1)
+        if self.value_hook is not None:
+            transitions = self.value_hook(flat.copy())  # a shallow copy: the hook's keys stay out of rollout
+            q, td_error = transitions[LEAST_KEYS.q], transitions[LEAST_KEYS.td_error]
+        else:
+            q, td_error = flat["next", *LEAST_KEYS.q], flat["next", *LEAST_KEYS.td_error]
+        num = flat.batch_size.numel()
+        values = np.stack([_numpy(q).reshape(num), _numpy(td_error).reshape(num)]).astype(np.float32)
+        values[:, ~np.isfinite(values).all(0)] = math.nan
+        decision = np.zeros(num, dtype=bool)
+        if self.active and num:
+            step = _numpy(flat["next", self.step_count_key]).reshape(num) - 1
+            if step.min() < 0 or step.max() >= self.max_episode_steps:
+                raise ValueError(
+                    f"rollout has steps outside [1, {self.max_episode_steps}] in its next {self.step_count_key!r}"
+                )
+            decision = stop_decision(values[0], self._threshold(step, values[0], values[1]))
+        return torch.from_numpy(decision).reshape(*shape, 1)
 
     def _apply(self, fn, recurse=True):
         # The statistics stay on the CPU (see ReflectionSet); outputs follow the env's device.

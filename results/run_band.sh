@@ -1,0 +1,52 @@
+#!/usr/bin/env bash
+# The band-rule experiments of results/README.md, one run per call, resumable:
+#   results/run_band.sh EXPERIMENT AGENT SEED
+#     EXPERIMENT: hopper (TD3, Hopper-v5, 300k frames, LEAST from 100k: the first runs' settings)
+#                 halfcheetah (TD3, HalfCheetah-v5, 300k frames, LEAST from 75k: the paper's quarter)
+#                 maze (SAC, dead-end PointMaze; size and budget from results/pointmaze_budget)
+#     AGENT: least | vanilla          SEED: 0, 1, 2, ...
+# The run goes to results/<experiment dir>/<agent>_seed<SEED>. Called again after a crash or the end
+# of a session, it continues from the run's latest checkpoint; a finished run (its DONE file) is
+# skipped. Checkpoints (replay buffer included) are large and not committed: they live under
+# ${LEAST_CHECKPOINTS:-$HOME/.cache/torchrl_least/checkpoints}, linked from the run folder.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export MUJOCO_GL=egl
+EXPERIMENT=${1:?usage: results/run_band.sh hopper|halfcheetah|maze least|vanilla SEED}
+AGENT=${2:?usage: results/run_band.sh EXPERIMENT least|vanilla SEED}
+SEED=${3:?usage: results/run_band.sh EXPERIMENT AGENT SEED}
+case "$AGENT" in least) ENABLED=true ;; vanilla) ENABLED=false ;; *) echo "AGENT must be least or vanilla" >&2; exit 2 ;; esac
+COMMON=(num_threads=1 checkpoint.save_buffer=true "seed=$SEED" "least.enabled=$ENABLED")
+case "$EXPERIMENT" in
+  hopper)
+    DIR=results/hopper_td3/band RECIPE=recipes/td3_least.py
+    ARGS=(env.name=Hopper-v5 collector.total_frames=300000 least.start_frames=100000
+          logger.eval_every=20000 logger.eval_episodes=5 "logger.snapshot_frames=[200000]" checkpoint.every=25000) ;;
+  halfcheetah)
+    DIR=results/halfcheetah_td3 RECIPE=recipes/td3_least.py
+    ARGS=(env.name=HalfCheetah-v5 collector.total_frames=300000 least.start_frames=75000
+          logger.eval_every=20000 logger.eval_episodes=5 "logger.snapshot_frames=[200000]" checkpoint.every=25000) ;;
+  maze)
+    # shellcheck source=/dev/null
+    source results/pointmaze_budget/budget.env  # MAZE_SIZE, MAZE_FRAMES, MAZE_START (set from the budget search)
+    DIR=results/pointmaze_${MAZE_SIZE} RECIPE=recipes/sac_least.py
+    ARGS=(env.name=pointmaze-"$MAZE_SIZE" collector.total_frames="$MAZE_FRAMES" collector.init_random_frames=2000
+          collector.frames_per_batch=500 least.start_frames="$MAZE_START" least.init_episodes=40
+          logger.eval_every=5000 logger.eval_episodes=10 logger.log_every=2 checkpoint.every=10000) ;;
+  *) echo "EXPERIMENT must be hopper, halfcheetah or maze" >&2; exit 2 ;;
+esac
+RUN=$DIR/${AGENT}_seed$SEED
+if [[ -e $RUN/DONE ]]; then echo "[run_band] $RUN is done"; exit 0; fi
+mkdir -p "$RUN"
+exec 9> "$RUN/.lock"  # two queues never run the same job
+if ! flock -n 9; then echo "[run_band] $RUN is running elsewhere"; exit 0; fi
+STORE=${LEAST_CHECKPOINTS:-$HOME/.cache/torchrl_least/checkpoints}/$RUN
+mkdir -p "$STORE"
+[[ -L $RUN/checkpoints ]] || ln -s "$STORE" "$RUN/checkpoints"
+if compgen -G "$RUN/checkpoints/ckpt_*.pt" > /dev/null; then
+  echo "[run_band] resuming $RUN"
+  .venv/bin/python "$RECIPE" resume="$RUN" hydra.run.dir="$RUN"
+else
+  .venv/bin/python "$RECIPE" "${ARGS[@]}" "${COMMON[@]}" logger.log_dir="$RUN" hydra.run.dir="$RUN"
+fi
+date -u +%FT%TZ > "$RUN/DONE"

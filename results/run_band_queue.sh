@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# Runs the band-rule experiments two at a time (one thread each), in order, skipping finished runs
+# and resuming interrupted ones: start it again after a session's end and it picks up where it was.
+#   nohup results/run_band_queue.sh > results/band_queue.log 2>&1 &
+# Jobs are "EXPERIMENT AGENT SEED" lines; the default queue is every run of results/README.md's
+# band experiments (the vanilla Hopper runs are the first experiment's, unchanged by the rule).
+set -uo pipefail
+cd "$(dirname "$0")/.."
+JOBS=${JOBS:-2}
+QUEUE=${QUEUE:-"hopper least 0
+hopper least 1
+hopper least 2
+halfcheetah vanilla 0
+halfcheetah least 0
+halfcheetah vanilla 1
+halfcheetah least 1
+halfcheetah vanilla 2
+halfcheetah least 2"}
+while read -r experiment agent seed; do
+  [[ -z $experiment ]] && continue
+  while (( $(jobs -rp | wc -l) >= JOBS )); do wait -n; done
+  mkdir -p results/logs
+  echo "[queue] $(date -u +%T) start $experiment $agent $seed"
+  results/run_band.sh "$experiment" "$agent" "$seed" > "results/logs/${experiment}_${agent}_${seed}.log" 2>&1 &
+done <<< "$QUEUE"
+wait
+echo "[queue] $(date -u +%T) all done"
