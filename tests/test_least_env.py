@@ -160,6 +160,13 @@ def test_missing_values_without_hook_is_a_clear_error():
         (dict(early_step=0), "early_step"),
         (dict(max_episode_steps=0), "max_episode_steps"),
         (dict(entropy_bins=1), "entropy_bins"),
+        (dict(clip="median_fraction"), "clip must be one of"),
+        (dict(clip=True), "clip must be one of"),
+        (dict(omega_band=(0.0, 0.75)), r"omega_band must lie in \(0, inf\)"),
+        (dict(omega_band=(0.25, float("inf"))), r"omega_band must lie in \(0, inf\)"),
+        (dict(omega_band=(0.75, 0.25)), "omega_band must have low <= high"),
+        (dict(omega_band=0.5), "omega_band must be a \\(low, high\\) pair"),
+        (dict(shadow="yes"), "shadow must be a bool"),
     ],
 )
 def test_bad_arguments_raise_value_error(kwargs, match):
@@ -197,3 +204,18 @@ def test_stop_rate_is_written_at_reset_and_read_by_policy():
     reset_td = env.reset()
     assert reset_td[LEAST_KEYS.stop_rate].item() == pytest.approx(3 / 4)
     assert math.isnan(reset_td[LEAST_KEYS.q].item())
+
+
+def test_a_first_version_state_dict_loads_with_the_renamed_counter_and_no_returns():
+    least = LEAST(None, max_episode_steps=10, init_episodes=2)
+    state = least.state_dict()
+    extra = dict(state["_extra_state"])
+    extra["frames_saved"] = extra.pop("frames_to_time_limit") + 7
+    del extra["num_would_cut"]
+    old = {key: value for key, value in state.items() if key not in (
+        "stop_step_counts", "episode_return_sums", "episode_first_stop", "reflection_set.episode_returns")}
+    old["_extra_state"] = extra
+    restored = LEAST(None, max_episode_steps=10, init_episodes=2)
+    restored.load_state_dict(old)
+    assert restored.frames_to_time_limit == 7 and restored.num_would_cut == 0
+    assert restored.stop_step_counts.sum() == 0 and restored.reflection_set.episode_returns.isnan().all()

@@ -312,6 +312,10 @@ def test_bad_config_fails_before_training(tmp_path):
         ("sac", ["preset=fast"], "preset"),
         ("sac", ["least.omega_scale=-1"], "least.omega_scale"),
         ("sac", ["least.q_reduction=max"], "least.q_reduction"),
+        ("td3", ["least.clip=median"], "least.clip"),
+        ("sac", ["least.omega_band=[0.8,0.2]"], "least.omega_band"),
+        ("redq", ["least.omega_band=[0,0.75]"], "least.omega_band"),
+        ("td3", ["least.omega_band=0.5"], "least.omega_band"),
         ("td3", ["logger.backend=paper"], "logger.backend"),
         ("td3", ["optim.utd_ratio=0"], "optim.utd_ratio"),
         ("redq", ["optim.sub_sample_len=20"], "optim.sub_sample_len"),
@@ -400,3 +404,17 @@ def test_truncate_csv_scalars(tmp_path):
     (scalars_dir / "cuts.csv").write_text("100,1.0\n200,2.0\n300,3.0\n")
     truncate_csv_scalars(tmp_path, 200)
     assert (scalars_dir / "cuts.csv").read_text() == "100,1.0\n200,2.0\n"
+
+
+def test_a_first_version_config_resumes_with_its_column_clip():
+    from omegaconf import OmegaConf
+
+    from torchrl_least.training.config import migrate_least_config
+
+    for legacy, clip in ((True, "column"), (False, "none")):
+        least = OmegaConf.create({"clip_threshold": legacy, "omega_scale": 0.5})
+        migrate_least_config(least)
+        assert least.clip == clip and "clip_threshold" not in least and list(least.omega_band) == [0.25, 0.75]
+    current = OmegaConf.create({"clip": "band", "omega_band": [0.3, 0.6]})
+    migrate_least_config(current)
+    assert current.clip == "band" and list(current.omega_band) == [0.3, 0.6]
