@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import math
 import os
 import subprocess
 import sys
@@ -438,4 +439,10 @@ def test_recipe_smoke_run_cuts_logs_checkpoints_and_resumes(tmp_path):
     resumed = torch.load(log_dir / "checkpoints" / "ckpt_0000000400.pt", weights_only=False)
     assert resumed["counters"]["updates"] == (200 - 30) // 2
     assert resumed["state_dicts"]["least"]["_extra_state"]["frames_seen"] == 200  # agent steps, carried over
-    assert _last(log_dir, "train/loss_critic") > 0
+    assert math.isfinite(_last(log_dir, "train/loss_critic"))
+    # the resumed run went on training: every critic weight matrix moved after the resume
+    before, after = saved["state_dicts"]["loss_module"], resumed["state_dicts"]["loss_module"]
+    critic_weights = [key for key, value in before.items() if key.startswith("qvalue_network_params.")
+                      and key.endswith("weight") and value.dim() == 2]
+    assert critic_weights
+    assert all(not torch.equal(before[key], after[key]) for key in critic_weights)

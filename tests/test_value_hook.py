@@ -65,10 +65,13 @@ def test_q_follows_live_critic_parameters_and_needs_no_grad():
     assert not torch.allclose(before, after[LEAST_KEYS.q])
     assert not after[LEAST_KEYS.q].requires_grad
     # the target critic is separate: changing only the live one leaves G's target term alone
-    torch.testing.assert_close(
-        after[LEAST_KEYS.q].squeeze(-1),
-        critic_values(loss, loss.qvalue_network_params, td["observation"], td["action"]).min(0).values,
-    )
+    q = critic_values(loss, loss.qvalue_network_params, td["observation"], td["action"]).min(0).values
+    torch.testing.assert_close(after[LEAST_KEYS.q].squeeze(-1), q)
+    with loss.target_actor_network_params.to_module(loss.actor_network):
+        next_action = loss.actor_network(td["next"].select("observation").clone())["action"]
+    next_q = critic_values(loss, loss.target_qvalue_network_params, td["next", "observation"], next_action).min(0).values
+    r, term = td["next", "reward"].squeeze(-1), td["next", "terminated"].squeeze(-1).float()
+    torch.testing.assert_close(after[LEAST_KEYS.td_error].squeeze(-1), (r + 0.99 * (1 - term) * next_q - q).abs())
 
 
 def test_optimiser_step_is_seen_by_the_hook():
@@ -121,7 +124,12 @@ def test_ddpg_single_critic():
     out = hook(td.clone())
     q = critic_values(loss, loss.value_network_params, td["observation"], td["action"])[0]
     torch.testing.assert_close(out[LEAST_KEYS.q].squeeze(-1), q)
-    assert (out[LEAST_KEYS.td_error] >= 0).all()
+    # G by hand: DDPG's target actor and its single target critic
+    with loss.target_actor_network_params.to_module(loss.actor_network):
+        next_action = loss.actor_network(td["next"].select("observation").clone())["action"]
+    next_q = critic_values(loss, loss.target_value_network_params, td["next", "observation"], next_action)[0]
+    r, term = td["next", "reward"].squeeze(-1), td["next", "terminated"].squeeze(-1).float()
+    torch.testing.assert_close(out[LEAST_KEYS.td_error].squeeze(-1), (r + 0.99 * (1 - term) * next_q - q).abs())
 
 
 def test_bad_inputs():

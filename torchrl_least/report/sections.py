@@ -452,15 +452,17 @@ def _plot_shadow_returns(panels, path: Path) -> Path:
     fig, axes = plt.subplots(2, len(panels), figsize=(4.8 * len(panels), 6.4), squeeze=False)
     for column, (task, groups) in enumerate(panels):
         returns_ax, share_ax = axes[0, column], axes[1, column]
-        for label, runs in groups.items():
+        for index, (label, runs) in enumerate(groups.items()):
+            colour = f"C{index}"  # one colour per group: solid = kept, dashed = would-cut
             for metric, style in (("eval/kept_return", "-"), ("eval/would_cut_return", "--")):
                 frames, values = group_curve(runs, metric)
                 if values.size:
                     kind = "kept" if metric == "eval/kept_return" else "would-cut"
-                    returns_ax.plot(frames, np.nanmean(values, 0), style, marker=".", label=f"{label}: {kind}")
+                    returns_ax.plot(frames, np.nanmean(values, 0), style, color=colour, marker=".",
+                                    label=f"{label}: {kind}")
             frames, values = group_curve(runs, "eval/would_cut_fraction")
             if values.size:
-                share_ax.plot(frames, values.mean(0), marker=".", label=label)
+                share_ax.plot(frames, values.mean(0), color=colour, marker=".", label=label)
         returns_ax.set_title(f"{task}: eval return, would-cut vs kept", fontsize=9)
         returns_ax.set_ylabel("mean episode return")
         share_ax.set_title(f"{task}: share of eval episodes LEAST would cut", fontsize=9)
