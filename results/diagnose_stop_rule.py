@@ -27,6 +27,7 @@ import yaml
 from torchrl_least.analysis import self_cuts
 from torchrl_least.reflection_set import ReflectionSet
 from torchrl_least.training.checkpoint import load_checkpoint
+from torchrl_least.training.diagnostics import find_start_set
 
 VARIANTS = (
     ("band (default): τ = clip(ω, 0.25, 0.75)·ε", {"clip": "band"}),
@@ -37,8 +38,13 @@ VARIANTS = (
 
 
 def active_set(run: Path, frame: int) -> dict[str, np.ndarray]:
-    """``q``, ``td_error`` and ``lengths`` of the active reflection set at ``frame`` (cached as npz)."""
-    cache = run / f"reflection_set_{frame}.npz"
+    """``q``, ``td_error``, ``lengths`` and ``returns`` of the active reflection set at LEAST's start.
+
+    Read from the ``reflection_set_<frame>.npz`` the recipes write (the first batch boundary at or
+    after ``frame``), else extracted from the checkpoint at ``frame`` and cached under that name.
+    """
+    saved = find_start_set(run, frame)  # what the recipes write at LEAST's start (this version on)
+    cache = saved if saved is not None else run / f"reflection_set_{frame}.npz"
     if cache.exists():
         with np.load(cache) as data:
             return dict(data)

@@ -21,7 +21,7 @@ while read -r experiment agent seed; do
   while (( $(jobs -rp | wc -l) >= JOBS )); do wait -n; done
   mkdir -p results/logs
   echo "[queue] $(date -u +%T) start $experiment $agent $seed"
-  results/run_band.sh "$experiment" "$agent" "$seed" > "results/logs/${experiment}_${agent}_${seed}.log" 2>&1 &
+  results/run_band.sh "$experiment" "$agent" "$seed" >> "results/logs/${experiment}_${agent}_${seed}.log" 2>&1 &
 done <<< "$QUEUE"
 wait
 echo "[queue] $(date -u +%T) all done"

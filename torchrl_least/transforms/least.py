@@ -515,8 +515,9 @@ class LEAST(Transform):
                 self._active_latch = True
             threshold = self._threshold(step, values[0], values[1])
             decision = stop_decision(values[0], threshold)
-            first_stop = self._first_stop
-            first_stop[:] = np.where(decision & (first_stop < 0), step, first_stop)
+            if decision.any():
+                first_stop = self._first_stop
+                first_stop[:] = np.where(decision & (first_stop < 0), step, first_stop)
         else:
             threshold = np.full(num_envs, math.nan, dtype=np.float32)
             decision = np.zeros(num_envs, dtype=bool)
