@@ -286,6 +286,43 @@ def test_sigkill_then_resume_ends_at_total_frames(tmp_path):
     assert steps == sorted(set(steps)), "rows the killed run logged after its checkpoint must not repeat"
 
 
+def _logged(log_dir: Path) -> dict[str, list[tuple[int, float]]]:
+    """Every scalar a run logged except wall-clock times (``time/*``, ``eval/time``)."""
+    out = {}
+    for path in sorted(log_dir.glob("*/scalars/**/*.csv")):
+        name = path.relative_to(next(log_dir.glob("*/scalars"))).with_suffix("").as_posix()
+        if not name.startswith("time/") and name != "eval/time":
+            out[name] = scalars(log_dir, name)
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["Hopper-v5", "pointmaze-small"])
+def test_same_seed_same_decisions_and_scalars_bit_for_bit(tmp_path, task):
+    """Two SAC+LEAST runs of one seed (one thread each, side by side): the same cuts, sets and scalars."""
+    overrides = [*SMOKE, f"env.name={task}", "seed=3", "num_threads=1", "logger.backend=csv",
+                 "checkpoint.every=0"]
+    procs = [subprocess.Popen(recipe_command("sac", *overrides, f"logger.log_dir={tmp_path / run}",
+                                             f"hydra.run.dir={tmp_path / ('hydra_' + run)}"),
+                              cwd=tmp_path, env=recipe_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+             for run in ("a", "b")]
+    for proc in procs:
+        _, err = proc.communicate(timeout=TIMEOUT)
+        assert proc.returncode == 0, err[-3000:]
+    a, b = _logged(tmp_path / "a"), _logged(tmp_path / "b")
+    assert a.keys() == b.keys() and {"train/loss_qvalue", "least/num_cuts", "eval/episode_return"} <= a.keys()
+    for name in a:
+        assert a[name] == b[name], name
+    assert a["least/num_cuts"][-1][1] > 0  # LEAST was active and cut
+    final = [load_checkpoint(checkpoints(tmp_path / run)[-1])["state_dicts"]["least"] for run in ("a", "b")]
+    for key, value in final[0].items():
+        if torch.is_tensor(value):
+            torch.testing.assert_close(final[1][key], value, rtol=0, atol=0, equal_nan=True, msg=key)
+        else:
+            assert final[1][key] == value, key
+    assert (tmp_path / "a" / STOP_STEPS_FILE).read_text() == (tmp_path / "b" / STOP_STEPS_FILE).read_text()
+
+
 @pytest.mark.slow
 def test_bad_config_fails_before_training(tmp_path):
     proc = run_recipe("sac", "env.name=NoSuchEnv-v0", cwd=tmp_path, expect_ok=False)

@@ -193,6 +193,8 @@ def make_collector(cfg: DictConfig, env: EnvBase, policy, frames_done: int = 0) 
     the replay buffer copies their newest frames.
     """
     remaining = cfg.collector.total_frames - frames_done
+    # Seed before the collector's own first reset (see torchrl_least.training.make_collector).
+    env.set_seed(env_seed(cfg.seed, frames_done))
     collector = Collector(
         env,
         policy,
@@ -204,7 +206,6 @@ def make_collector(cfg: DictConfig, env: EnvBase, policy, frames_done: int = 0) 
         storing_device=torch.device("cpu"),
         reset_at_each_iter=False,
     )
-    collector.set_seed(env_seed(cfg.seed, frames_done))
     return collector
 
 

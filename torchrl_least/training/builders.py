@@ -334,6 +334,10 @@ def make_collector(cfg: DictConfig, env: EnvBase, policy, frames_done: int = 0) 
     """
     device = torch.device(cfg.device)
     init_random_frames = max(cfg.collector.init_random_frames - frames_done, 0)
+    # Seed before the collector exists: it resets the env when it is built, and a seed set after
+    # that reset leaves the run's first observation unseeded (a different first transition, and
+    # so a different run, every time).
+    env.set_seed(env_seed(cfg.seed, frames_done))
     collector = Collector(
         env,
         policy,
@@ -345,7 +349,6 @@ def make_collector(cfg: DictConfig, env: EnvBase, policy, frames_done: int = 0) 
         storing_device=torch.device(cfg.replay_buffer.device or cfg.device),
         reset_at_each_iter=False,
     )
-    collector.set_seed(env_seed(cfg.seed, frames_done))
     return collector
 
 
