@@ -159,14 +159,18 @@ def plot_curve_grid(
     ncols = max(1, min(ncols, len(panels)))
     nrows = math.ceil(len(panels) / ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 3.5 * nrows), squeeze=False)
+    colours: dict[str, str] = {}  # one colour per group label across all panels
+    for _, _, groups in panels:
+        for label in groups:
+            colours.setdefault(label, f"C{len(colours) % 10}")
     for ax, (panel_title, metric, groups) in zip(axes.flat, panels):
         for label, runs in groups.items():
             frames, values = group_curve(runs, metric)
             if values.size == 0:
                 continue
             mean, std = values.mean(0), values.std(0)
-            line = ax.plot(frames, mean, label=f"{label} (n={len(values)})")[0]
-            ax.fill_between(frames, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+            ax.plot(frames, mean, color=colours[label], label=f"{label} (n={len(values)})")
+            ax.fill_between(frames, mean - std, mean + std, color=colours[label], alpha=0.2)
         ax.set_title(panel_title, fontsize=10)
         ax.set_xlabel("frames")
         ax.set_ylabel((ylabels or {}).get(metric, metric), fontsize=9)
