@@ -30,3 +30,28 @@ def test_readme_snippet_runs(capsys):
     assert namespace["view"].reflection_set is namespace["least"].reflection_set
     would_stop = namespace["would_stop"]
     assert would_stop.shape == (5, 1) and not would_stop.any()  # LEAST is not active yet (start 250,000)
+
+
+def test_readme_snippet_cuts_once_least_is_active():
+    """The snippet's own lines, with short episodes and LEAST active from the start, really cut."""
+    text = README.read_text()
+    snippet = re.search(r"<!-- readme-snippet[^>]*-->\s*```python\n(.*?)```", text, re.S).group(1)
+    edits = {"StepCounter(max_steps=1000)": "StepCounter(max_steps=40)", "max_episode_steps=1000": "max_episode_steps=40",
+             "start_frames=250_000, init_episodes=150": "start_frames=0, init_episodes=3",
+             "rollout = env.rollout(5, policy)": "rollout = env.rollout(800, policy, break_when_any_done=False)"}
+    for old, new in edits.items():
+        assert old in snippet, f"the README snippet no longer has {old!r}"
+        snippet = snippet.replace(old, new)
+    import torch
+
+    torch.manual_seed(0)
+    namespace: dict = {}
+    exec(compile(snippet, "README.md", "exec"), namespace)  # noqa: S102 - our own README
+    rollout, least = namespace["rollout"], namespace["env"].transform[-1]
+    stopped = rollout["next", "least", "stopped"].squeeze(-1)
+    assert stopped.sum() == least.num_cuts > 0  # LEAST cut episodes, and the env restarted after each
+    assert rollout["next", "truncated"].squeeze(-1)[stopped].all()
+    assert not rollout["next", "terminated"].any()  # HalfCheetah never terminates; a cut is no termination
+    assert least.stop_step_counts.sum() == least.num_cuts
+    finite = torch.isfinite(rollout["next", "least", "threshold"]).squeeze(-1)
+    assert not finite[:120].any() and finite[120:].any()  # active once 3 episodes (120 steps) are stored
