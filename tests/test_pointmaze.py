@@ -189,16 +189,24 @@ def test_greedy_controller_ends_in_a_dead_end(size, seed):
     assert normalized_score(maze_distance(end, size), size) < 30.0
 
 
+PATH_FOLLOWER_STEPS = {"small": (22, 30), "medium": (30, 38), "large": (55, 66)}
+PATH_FOLLOWER_MIN_SCORE = {"small": 94.0, "medium": 95.0, "large": 97.0}
+
+
 @pytest.mark.parametrize("seed", SEEDS)
 @pytest.mark.parametrize("size", MAZE_SIZES)
 def test_path_following_controller_reaches_the_goal(size, seed):
     rollout = run_episode(size, make_path_policy(size), seed)
     assert len(rollout) < DEFAULT_MAX_EPISODE_STEPS[size], "the default time limit must leave a margin"
+    # Measured (seeds 0-2): small 25-27 steps, score 95.5-98.4; medium 33-35, 96.9-98.7; large 59-62,
+    # 98.4-99.3. The bounds leave a few steps and points for the reset noise.
+    low, high = PATH_FOLLOWER_STEPS[size]
+    assert low <= len(rollout) <= high
     assert rollout["next", "terminated"][-1].item() and rollout["next", SUCCESS_KEY][-1].item()
     assert not rollout["next", "truncated"].any()
     end = rollout["next", POSITION_KEY][-1]
     assert final_cell(rollout, size) in {find_cell(size, "g"), *_neighbours(find_cell(size, "g"))}
-    assert normalized_score(maze_distance(end, size), size) > 90.0
+    assert normalized_score(maze_distance(end, size), size) > PATH_FOLLOWER_MIN_SCORE[size]
 
 
 def test_large_maze_traps_greedy_again_after_the_first_detour():
