@@ -313,3 +313,56 @@ def test_multirun_gives_each_job_its_run_folder(tmp_path):
         assert (folder / "least_snapshot_400.npz").is_file()
     runs, _ = find_runs(sweep_dir)
     assert [(g.label, g.seeds) for g in group_runs(runs)] == [("SAC+LEAST", [0, 1])]
+
+
+def test_figures_plot_the_synthetic_runs_data(runs_dir, tmp_path, monkeypatch):
+    """The figures' lines and bars hold the numbers of the synthetic runs, not just a PNG."""
+    import torchrl_least.analysis as analysis
+    import torchrl_least.report.sections as sections
+    from torchrl_least.report import write_report
+
+    figures = {}
+    original = analysis.save_figure
+
+    def capture(fig, out_path):
+        figures[Path(out_path).stem] = [
+            {"title": ax.get_title(), "lines": {line.get_label(): (list(line.get_xdata()), list(line.get_ydata()))
+                                                for line in ax.get_lines()},
+             "bars": [patch.get_height() for patch in ax.patches]}
+            for ax in fig.axes
+        ]
+        return original(fig, out_path)
+
+    monkeypatch.setattr(analysis, "save_figure", capture)
+    monkeypatch.setattr(sections, "save_figure", capture)
+    write_report(runs_dir, tmp_path / "out", reps=200)
+
+    def panel(figure, title):
+        return next(ax for ax in figures[figure] if ax["title"] == title)
+
+    # learning curves: the mean over seeds of the score curves of CURVES
+    small = panel("learning_curves", "pointmaze-small")["lines"]
+    assert small["SAC (n=2)"] == (FRAMES, [10.0, 40.0, 50.0, 50.0])
+    assert small["SAC+LEAST (n=2)"] == (FRAMES, [20.0, 50.0, 70.0, 80.0])
+    assert small["SAC+LEAST (Q-only) (n=2)"] == (FRAMES, [0.0, 10.0, 20.0, 30.0])
+    # the sample-efficiency bars: vanilla frames, then LEAST frames (medium: 3,000 / 1,000; small: 3,000 / 2,000)
+    bars = [ax for ax in figures["sample_efficiency"] if ax["bars"]][0]["bars"]
+    assert sorted(bars) == sorted([3000.0, 3000.0, 3000.0, 1000.0, 2000.0, 0.0])
+    # LEAST stats: β, the cut share and the episode length as logged
+    stats = panel("least_stats", "pointmaze-small: share of training episodes cut")["lines"]
+    assert stats["SAC+LEAST (n=2)"] == (FRAMES, [0.0, 0.25, 0.5, 0.75])
+    lengths = panel("least_stats", "pointmaze-small: frames per training episode")["lines"]
+    assert lengths["SAC (n=2)"][1] == [50.0] * 4 and lengths["SAC+LEAST (n=2)"][1] == [50.0, 40.0, 30.0, 20.0]
+    # the cut-step histogram: the pooled counts [0, 2, 3, 1] of STOP_STEPS, its median at 2
+    histogram = figures["cut_steps"][0]
+    assert histogram["bars"] == [0.0, 2.0, 3.0, 1.0]
+    assert histogram["lines"]["median 2"][0] == [2, 2]
+    # shadow returns: would-cut -20 + i below kept -5 + i, the share at 0.2
+    returns = panel("shadow_returns", "pointmaze-small: eval return, would-cut vs kept")["lines"]
+    assert returns["SAC+LEAST: kept"] == (FRAMES, [-5.0, -4.0, -3.0, -2.0])
+    assert returns["SAC+LEAST: would-cut"] == (FRAMES, [-20.0, -19.0, -18.0, -17.0])
+    share = panel("shadow_returns", "pointmaze-small: share of eval episodes LEAST would cut")["lines"]
+    assert share["SAC+LEAST"] == (FRAMES, [0.2] * 4)
+    # FAU: 0.5 - 0.05 i for every run
+    fau = panel("critic_fau", "pointmaze-small")["lines"]["SAC (n=2)"]
+    np.testing.assert_allclose(fau[1], [0.5, 0.45, 0.4, 0.35])
