@@ -2,8 +2,9 @@
 # Runs the band-rule experiments two at a time (one thread each), in order, skipping finished runs
 # and resuming interrupted ones: start it again after a session's end and it picks up where it was.
 #   nohup results/run_band_queue.sh > results/band_queue.log 2>&1 &
-# Jobs are "EXPERIMENT AGENT SEED" lines; the default queue is every run of results/README.md's
-# band experiments (the vanilla Hopper runs are the first experiment's, unchanged by the rule).
+# Jobs are "EXPERIMENT AGENT SEED" lines (QUEUE="..." QUEUE_SET=1 replaces the list); the default
+# queue is every run of results/README.md's band experiments (the vanilla Hopper runs are the first
+# experiment's, unchanged by the rule), and the maze's once results/pointmaze_budget/budget.env exists.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 JOBS=${JOBS:-2}
@@ -16,6 +17,10 @@ halfcheetah vanilla 1
 halfcheetah least 1
 halfcheetah vanilla 2
 halfcheetah least 2"}
+# The maze's five seeds join the queue once the budget search has written its budget.
+if [[ -z ${QUEUE_SET:-} && -f results/pointmaze_budget/budget.env ]]; then
+  for seed in 0 1 2 3 4; do QUEUE+=$'\n'"maze vanilla $seed"$'\n'"maze least $seed"; done
+fi
 while read -r experiment agent seed; do
   [[ -z $experiment ]] && continue
   while (( $(jobs -rp | wc -l) >= JOBS )); do wait -n; done

@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# Rebuilds every report and stop-rule table of results/README.md from the committed run folders
+# (seconds; no training). Each report groups what sits under its folder: on Hopper, vanilla TD3,
+# TD3+LEAST with the band rule and the first version's column rule side by side.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=.venv/bin/python
+report() { [[ -d $1 ]] && $PY -m torchrl_least.report "$1" --out "$1/report" | head -1; }
+report results/hopper_td3
+report results/halfcheetah_td3
+report results/pointmaze_medium
+report results/pointmaze_budget
+{
+  echo "# Hopper-v5: the stop rule replayed on each run's reflection set at LEAST's start"
+  echo
+  echo "Built by \`results/make_reports.sh\` (\`results/diagnose_stop_rule.py\`)."
+  echo
+  echo "## The band-rule runs (results/hopper_td3/band)"
+  echo
+  $PY results/diagnose_stop_rule.py results/hopper_td3/band/least_seed*
+  echo
+  echo "## The first version's runs (clip=column, results/hopper_td3/seeds_0_1_2/{1,3,5})"
+  echo
+  $PY results/diagnose_stop_rule.py results/hopper_td3/seeds_0_1_2/{1,3,5}
+} > results/hopper_td3/stop_rule_diagnosis.md
+echo "[make_reports] wrote results/hopper_td3/stop_rule_diagnosis.md"
+if compgen -G "results/halfcheetah_td3/least_seed*/reflection_set_*.npz" > /dev/null; then
+  $PY results/diagnose_stop_rule.py results/halfcheetah_td3/least_seed* > results/halfcheetah_td3/stop_rule_diagnosis.md
+fi
