@@ -5,7 +5,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=.venv/bin/python
-report() { [[ -d $1 ]] && $PY -m torchrl_least.report "$1" --out "$1/report" | head -1; }
+report() { if [[ -d $1 ]]; then $PY -m torchrl_least.report "$1" --out "$1/report" | grep -v "figure"; fi; }
 report results/hopper_td3
 report results/halfcheetah_td3
 report results/pointmaze_medium

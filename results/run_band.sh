@@ -47,6 +47,8 @@ if compgen -G "$RUN/checkpoints/ckpt_*.pt" > /dev/null; then
   echo "[run_band] resuming $RUN"
   .venv/bin/python "$RECIPE" resume="$RUN" hydra.run.dir="$RUN"
 else
+  # No checkpoint (a first start, or a machine that lost them): start clean, never on top of old logs.
+  find "$RUN" -mindepth 1 -maxdepth 1 ! -name checkpoints ! -name .lock -exec rm -rf {} +
   .venv/bin/python "$RECIPE" "${ARGS[@]}" "${COMMON[@]}" logger.log_dir="$RUN" hydra.run.dir="$RUN"
 fi
 date -u +%FT%TZ > "$RUN/DONE"

@@ -6,7 +6,6 @@ least:
   omega_scale: 0.5
   statistic: median
   use_td_weight: true
-  clip_threshold: true
   q_reduction: min
   entropy_gamma: 0.05
   entropy_every: 1000
@@ -15,18 +14,22 @@ least:
   entropy_bins: 32
   noise_window: 50
   early_step: 20
+  clip: column
+  omega_band:
+  - 0.25
+  - 0.75
 seed: 0
 device: cpu
 num_threads: 1
 preset: sota
-resume: null
+resume: /work/main/results/pointmaze_budget/small_vanilla_seed0/checkpoints/ckpt_0000200000.pt
 env:
   name: pointmaze-small
   max_episode_steps: 50
   maze_reward_type: l2
   maze_continuing_task: false
 collector:
-  total_frames: 200000
+  total_frames: 400000
   init_random_frames: 2000
   frames_per_batch: 500
   num_envs: 1
