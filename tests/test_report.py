@@ -328,7 +328,9 @@ def test_figures_plot_the_synthetic_runs_data(runs_dir, tmp_path, monkeypatch):
         figures[Path(out_path).stem] = [
             {"title": ax.get_title(), "lines": {line.get_label(): (list(line.get_xdata()), list(line.get_ydata()))
                                                 for line in ax.get_lines()},
-             "bars": [patch.get_height() for patch in ax.patches]}
+             "bars": [patch.get_height() for patch in ax.patches],
+             "points": {points.get_label(): sorted(map(tuple, points.get_offsets().tolist()))
+                        for points in ax.collections if hasattr(points, "get_offsets")}}
             for ax in fig.axes
         ]
         return original(fig, out_path)
@@ -358,9 +360,9 @@ def test_figures_plot_the_synthetic_runs_data(runs_dir, tmp_path, monkeypatch):
     assert histogram["bars"] == [0.0, 2.0, 3.0, 1.0]
     assert histogram["lines"]["median 2"][0] == [2, 2]
     # shadow returns: would-cut -20 + i below kept -5 + i, the share at 0.2
-    returns = panel("shadow_returns", "pointmaze-small: eval return, would-cut vs kept")["lines"]
-    assert returns["SAC+LEAST: kept"] == (FRAMES, [-5.0, -4.0, -3.0, -2.0])
-    assert returns["SAC+LEAST: would-cut"] == (FRAMES, [-20.0, -19.0, -18.0, -17.0])
+    returns = panel("shadow_returns", "pointmaze-small: eval return, would-cut (x) vs kept (o), every seed")
+    assert returns["points"]["SAC+LEAST: kept"] == sorted(zip(FRAMES * 2, [-5.0, -4.0, -3.0, -2.0] * 2))
+    assert returns["points"]["SAC+LEAST: would-cut"] == sorted(zip(FRAMES * 2, [-20.0, -19.0, -18.0, -17.0] * 2))
     share = panel("shadow_returns", "pointmaze-small: share of eval episodes LEAST would cut")["lines"]
     assert share["SAC+LEAST"] == (FRAMES, [0.2] * 4)
     # FAU: 0.5 - 0.05 i for every run

@@ -454,16 +454,18 @@ def _plot_shadow_returns(panels, path: Path) -> Path:
         returns_ax, share_ax = axes[0, column], axes[1, column]
         for index, (label, runs) in enumerate(groups.items()):
             colour = f"C{index}"  # one colour per group: solid = kept, dashed = would-cut
-            for metric, style in (("eval/kept_return", "-"), ("eval/would_cut_return", "--")):
-                frames, values = group_curve(runs, metric)
-                if values.size:
-                    kind = "kept" if metric == "eval/kept_return" else "would-cut"
-                    returns_ax.plot(frames, np.nanmean(values, 0), style, color=colour, marker=".",
-                                    label=f"{label}: {kind}")
+            # Every run's own points: an evaluation has would-cut or kept episodes or both, so the
+            # seeds rarely share frames, and a mean over the shared ones would hide most of them.
+            for metric, marker, kind in (("eval/kept_return", "o", "kept"), ("eval/would_cut_return", "x", "would-cut")):
+                points = [run[metric] for run in runs if metric in run and len(run[metric])]
+                if points:
+                    points = np.concatenate(points)
+                    returns_ax.scatter(points[:, 0], points[:, 1], marker=marker, color=colour, s=22,
+                                       facecolors="none" if marker == "o" else None, label=f"{label}: {kind}")
             frames, values = group_curve(runs, "eval/would_cut_fraction")
             if values.size:
                 share_ax.plot(frames, values.mean(0), color=colour, marker=".", label=label)
-        returns_ax.set_title(f"{task}: eval return, would-cut vs kept", fontsize=9)
+        returns_ax.set_title(f"{task}: eval return, would-cut (x) vs kept (o), every seed", fontsize=9)
         returns_ax.set_ylabel("mean episode return")
         share_ax.set_title(f"{task}: share of eval episodes LEAST would cut", fontsize=9)
         share_ax.set_ylabel("share")
