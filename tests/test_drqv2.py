@@ -237,6 +237,29 @@ def test_replay_buffer_wraps_around_and_round_trips():
 
 
 @pytest.mark.slow
+def test_quadruped_actions_in_plus_minus_one_reach_its_asymmetric_actuator_bounds():
+    """DrQ-v2's actor lives in ±1; the env maps ±1 onto quadruped's [-1, 1.1] and [-0.8, 0.8] actuators."""
+    import numpy as np
+
+    from torchrl_least.drqv2 import make_dmc_env, setup_rendering
+
+    setup_rendering()
+    env = make_dmc_env("quadruped", "run", image_size=16, max_episode_steps=5, seed=0)
+    try:
+        spec = env.action_spec_unbatched
+        assert torch.equal(spec.space.low, -torch.ones(12)) and torch.equal(spec.space.high, torch.ones(12))
+        physics = env.base_env._env.physics  # through the pixel and action-repeat wrappers
+        low, high = physics.model.actuator_ctrlrange.T
+        assert high.max() == pytest.approx(1.1) and low.max() == pytest.approx(-0.8)  # not ±1: the case that matters
+        td = env.reset()
+        for action, expected in ((1.0, high), (-1.0, low), (0.0, (low + high) / 2)):
+            td["action"] = torch.full((12,), action)
+            td = env.step(td)["next"]
+            np.testing.assert_allclose(physics.data.ctrl, expected, atol=1e-6)
+    finally:
+        env.close()
+
+
 def test_replay_buffer_matches_the_env_frame_stacks():
     """Stacks rebuilt from single frames equal what the DMC env's CatFrames gave, across resets."""
     from torchrl.envs.utils import check_env_specs

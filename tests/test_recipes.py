@@ -455,3 +455,34 @@ def test_a_first_version_config_resumes_with_its_column_clip():
     current = OmegaConf.create({"clip": "band", "omega_band": [0.3, 0.6]})
     migrate_least_config(current)
     assert current.clip == "band" and list(current.omega_band) == [0.3, 0.6]
+
+
+def test_state_recipes_actors_map_onto_humanoids_action_bounds():
+    """Humanoid-v5's actions are bounded ±0.4: TD3's and SAC's tanh actors reach those bounds, not ±1."""
+    import sys
+
+    from tensordict import TensorDict
+    from torchrl.envs import GymEnv
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from torchrl_least.training import make_tanh_normal_actor
+
+    sys.path.insert(0, str(RECIPES))
+    import td3_least
+
+    spec = GymEnv("Humanoid-v5").action_spec
+    assert torch.allclose(spec.space.high, torch.full((17,), 0.4))
+    overrides = ["env.name=Humanoid-v5", "network.hidden_sizes=[8]"]
+    cfgs = {}
+    for algorithm in ("td3", "sac"):
+        with hydra.initialize_config_dir(config_dir=str(CONFIG_DIR), version_base=None):
+            cfgs[algorithm] = resolve_config(hydra.compose(config_name=algorithm, overrides=overrides), algorithm,
+                                             overrides=overrides)
+    observation = TensorDict(observation=torch.randn(64, 348) * 100.0, batch_size=[64])  # saturating inputs
+    td3_actor = td3_least.make_td3_actor(cfgs["td3"], 348, spec, torch.device("cpu"))
+    sac_actor = make_tanh_normal_actor(cfgs["sac"], 348, spec, torch.device("cpu"))
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for actor in (td3_actor, sac_actor):
+            action = actor(observation.clone())["action"]
+            assert action.abs().max() <= 0.4 + 1e-6
+            assert action.abs().max() > 0.39  # saturated pre-activations reach the bound itself

@@ -116,7 +116,10 @@ def make_dmc_env(
 ) -> TransformedEnv:
     """One DMC task from pixels, DrQ-v2's way, as a TorchRL env.
 
-    ``dm_control.suite`` task (reward not drawn in the image) → :class:`ActionRepeat` → pixels
+    ``dm_control.suite`` task (reward not drawn in the image) → dm_control's ``action_scale``
+    wrapper (every task's actions in ``[-1, 1]``, mapped onto its own bounds: quadruped's actuators
+    span [-1, 1.1] and [-0.8, 0.8], and DrQ-v2's tanh actor and clipped target actions live in
+    ±1, as in the official code) → :class:`ActionRepeat` → pixels
     only, ``image_size²`` from ``camera_id`` → TorchRL's ``DMControlWrapper`` (DMC's time limit
     becomes ``truncated``) → CHW uint8 → ``CatFrames(frame_stack)`` (channels oldest first, the
     first frame repeated at reset) → float32 actions and rewards → ``StepCounter(max_episode_steps)``
@@ -125,11 +128,12 @@ def make_dmc_env(
     :func:`setup_rendering` must have run before.
     """
     from dm_control import suite
-    from dm_control.suite.wrappers import pixels
+    from dm_control.suite.wrappers import action_scale, pixels
 
     if (domain, task) not in suite.ALL_TASKS:
         raise ValueError(f"unknown DMC task {domain}-{task}")
     dm_env = suite.load(domain, task, task_kwargs={"random": seed}, visualize_reward=False)
+    dm_env = action_scale.Wrapper(dm_env, minimum=-1.0, maximum=1.0)
     dm_env = ActionRepeat(dm_env, action_repeat)
     render_kwargs = {"height": image_size, "width": image_size, "camera_id": camera_id}
     dm_env = pixels.Wrapper(dm_env, pixels_only=True, render_kwargs=render_kwargs)
