@@ -7,7 +7,8 @@ cd "$(dirname "$0")/.."
 PY=.venv/bin/python
 report() { if [[ -d $1 ]]; then $PY -m torchrl_least.report "$1" --out "$1/report" | grep -v "figure"; fi; }
 report results/hopper_td3
-report results/halfcheetah_td3
+# HalfCheetah's report waits for its six runs (a report of runs cut mid-way compares unequal budgets).
+if [[ $(find results/halfcheetah_td3 -maxdepth 2 -name DONE 2>/dev/null | wc -l) -ge 6 ]]; then report results/halfcheetah_td3; fi
 report results/pointmaze_medium
 report results/pointmaze_budget
 {
@@ -24,6 +25,6 @@ report results/pointmaze_budget
   $PY results/diagnose_stop_rule.py results/hopper_td3/seeds_0_1_2/{1,3,5}
 } > results/hopper_td3/stop_rule_diagnosis.md
 echo "[make_reports] wrote results/hopper_td3/stop_rule_diagnosis.md"
-if compgen -G "results/halfcheetah_td3/least_seed*/reflection_set_*.npz" > /dev/null; then
+if [[ $(find results/halfcheetah_td3 -maxdepth 2 -name DONE 2>/dev/null | wc -l) -ge 6 ]]; then
   $PY results/diagnose_stop_rule.py results/halfcheetah_td3/least_seed* > results/halfcheetah_td3/stop_rule_diagnosis.md
 fi
