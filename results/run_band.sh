@@ -10,7 +10,9 @@
 # skipped. Checkpoints (replay buffer included) are large and not committed: they live under
 # ${LEAST_CHECKPOINTS:-$HOME/.cache/torchrl_least/checkpoints}, linked from the run folder.
 set -euo pipefail
-cd "$(dirname "$0")/.."
+# The queue runs a private copy of this script (editing a script under a running bash corrupts the
+# job: bash reads it as it goes), so the repository comes from LEAST_REPO when it is set.
+cd "${LEAST_REPO:-$(dirname "$0")/..}"
 export MUJOCO_GL=egl
 EXPERIMENT=${1:?usage: results/run_band.sh hopper|halfcheetah|maze least|vanilla SEED}
 AGENT=${2:?usage: results/run_band.sh EXPERIMENT least|vanilla SEED}

@@ -6,7 +6,14 @@
 # queue is every run of results/README.md's band experiments (the vanilla Hopper runs are the first
 # experiment's, unchanged by the rule), and the maze's once results/pointmaze_budget/budget.env exists.
 set -uo pipefail
+# The whole script is one block that bash parses before it runs anything, and the jobs run a copy of
+# run_band.sh: editing either file while a queue runs can no longer change what the queue does.
+{
 cd "$(dirname "$0")/.."
+export LEAST_REPO=$PWD
+RUNNER=$(mktemp)
+cp results/run_band.sh "$RUNNER"
+trap 'rm -f "$RUNNER"' EXIT
 JOBS=${JOBS:-2}
 QUEUE=${QUEUE:-"hopper least 0
 hopper least 1
@@ -26,7 +33,9 @@ while read -r experiment agent seed; do
   while (( $(jobs -rp | wc -l) >= JOBS )); do wait -n; done
   mkdir -p results/logs
   echo "[queue] $(date -u +%T) start $experiment $agent $seed"
-  results/run_band.sh "$experiment" "$agent" "$seed" >> "results/logs/${experiment}_${agent}_${seed}.log" 2>&1 &
+  bash "$RUNNER" "$experiment" "$agent" "$seed" >> "results/logs/${experiment}_${agent}_${seed}.log" 2>&1 &
 done <<< "$QUEUE"
 wait
 echo "[queue] $(date -u +%T) all done"
+exit
+}
