@@ -29,6 +29,7 @@ from torchrl_least.functional import (
     STATISTICS,
     check_omega_band,
     column_summary,
+    loss_ratio_weight,
     rule_threshold,
     stop_decision,
 )
@@ -670,7 +671,7 @@ def self_cuts(
     )
     with np.errstate(invalid="ignore"):
         cut = stop_decision(q, threshold) & valid
-        omega = omega_scale * td_center / np.maximum(td_error, 1e-8)
+        omega = loss_ratio_weight(td_center, td_error, omega_scale)
     rows = np.arange(q.shape[0])
     first = np.where(cut.any(axis=1), cut.argmax(axis=1), -1)
     at = np.maximum(first, 0)

@@ -105,12 +105,10 @@ class LeastRunFiles:
         least = self.least
         if least is None:
             return
-        if not self._start_saved and frames >= least.start_frames:
-            if least.active or least.reflection_set.num_stored >= least.reflection_set.init_episodes:
-                self.log_dir.mkdir(parents=True, exist_ok=True)
-                np.savez_compressed(self.log_dir / f"reflection_set_{frames}.npz",
-                                    **active_set_arrays(least.reflection_set))
-                self._start_saved = True
+        if not self._start_saved and least.active:  # start_frames seen and init_episodes stored
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            np.savez_compressed(self.log_dir / f"reflection_set_{frames}.npz", **active_set_arrays(least.reflection_set))
+            self._start_saved = True
         if final or frames >= self._next_write:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             write_stop_steps(self.log_dir / STOP_STEPS_FILE, least.stop_step_counts.numpy())

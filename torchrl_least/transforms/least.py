@@ -86,9 +86,10 @@ class LEAST(Transform):
     never cuts: it writes it as ``("least", "would_stop")`` (declared in the spec in this
     mode only), fills its reflection sets as usual and keeps β at 0, so a user can watch
     what LEAST would do on a task before letting it cut. :meth:`shadow_view` gives a shadow
-    transform that judges with *this* transform's reflection sets, read-only: the recipes
-    put one on their evaluation env to see whether the rule flags the episodes that end
-    poorly. Each finished episode's return (the sum of ``reward_key``) is stored beside its
+    transform that judges with *this* transform's reflection sets, read-only, and
+    :meth:`judge` replays the rule on a recorded rollout in one batched pass: the recipes
+    judge every evaluation episode that way, to see whether the rule flags the episodes
+    that end poorly. Each finished episode's return (the sum of ``reward_key``) is stored beside its
     length, and :attr:`stop_step_counts` counts the step of every cut (shadow: of every
     episode's first would-stop step).
 
