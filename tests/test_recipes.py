@@ -324,6 +324,68 @@ def test_same_seed_same_decisions_and_scalars_bit_for_bit(tmp_path, task):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize(
+    ("algorithm", "task", "env_overrides"),
+    [
+        ("sac", "Pendulum-v1", ["env.name=Pendulum-v1"]),  # gymnasium, no preset, actions in [-2, 2]
+        ("td3", "cartpole-swingup", ["env.library=dm_control", "env.name=cartpole", "env.task=swingup"]),
+        ("redq", "MountainCarContinuous-v0", ["env.name=MountainCarContinuous-v0", "network.num_qvalue_nets=3"]),
+    ],
+)
+def test_any_task_trains_with_least_and_logs_its_derived_defaults(tmp_path, algorithm, task, env_overrides):
+    """Tasks without a preset: the derived defaults are logged in one line, and LEAST runs active."""
+    log_dir = tmp_path / "run"
+    smoke = [o for o in SMOKE if not o.startswith("least.start_frames")]  # derived: the paper's fraction
+    proc = run_recipe(algorithm, *smoke, *env_overrides, "logger.backend=csv", f"logger.log_dir={log_dir}",
+                      cwd=tmp_path)
+    fraction = {"td3": 0.6, "sac": 0.5, "redq": 0.5}[algorithm]
+    line = next(line for line in (proc.stdout + proc.stderr).splitlines() if "has no preset" in line)
+    assert f"{task} has no preset" in line
+    assert f"least.start_frames={int(fraction * 1000)}" in line and "least.omega_scale=0.5" in line
+    assert "least.init_episodes=2" in line and "optim.gamma=0.99" in line
+    assert "env.max_episode_steps" not in line  # given on the command line: not derived
+    # Active after its start: the reflection sets hold at least K episodes and τ is finite there.
+    start = int(fraction * 1000)
+    assert scalars(log_dir, "least/active")[-1][1] == 1.0
+    assert [size for step, size in scalars(log_dir, "least/active_size") if step > start][-1] >= 2
+    thresholds = [tau for step, tau in scalars(log_dir, "least/threshold") if step > start]
+    assert thresholds and np.isfinite(thresholds).all()
+    assert scalars(log_dir, "eval/episode_return")
+    assert list(log_dir.glob(f"{algorithm}_{task}_least_seed0"))
+    config = load_checkpoint(checkpoints(log_dir)[-1])["config"]
+    assert config["least"]["start_frames"] == int(fraction * 1000) and config["least"]["early_step"] >= 1
+
+
+def test_derived_defaults_follow_the_budget_and_the_task():
+    pendulum = resolve("sac", "env.name=Pendulum-v1", "collector.total_frames=100000")
+    assert pendulum.env.max_episode_steps == 200  # gymnasium's registered limit
+    assert pendulum.least.start_frames == 50_000 and pendulum.least.early_step == 80  # 0.5 budget, 0.4 L
+    assert pendulum.least.omega_scale == 0.5 and pendulum.least.init_episodes == 150
+    assert pendulum.optim.gamma == 0.99 and pendulum.replay_buffer.size == 1_000_000
+    cartpole = resolve("td3", "env.library=dm_control", "env.name=cartpole", "env.task=swingup")
+    assert cartpole.env.max_episode_steps == 1000 and cartpole.least.early_step == 500
+    assert cartpole.least.start_frames == 600_000 and cartpole.logger.exp_name == "td3_cartpole-swingup_least_seed0"
+    # A preset keeps its values, whatever the library key says.
+    assert resolve("td3", "env.library=gymnasium", "env.name=Ant-v5").least.start_frames == 750_000
+
+
+def test_any_task_env_has_one_observation_vector_and_the_tasks_bounds():
+    from torchrl.envs.utils import check_env_specs
+
+    for overrides, dim, high in [
+        (["env.name=Pendulum-v1"], 3, 2.0),
+        (["env.library=dm_control", "env.name=walker", "env.task=walk"], 24, 1.0),
+    ]:
+        env = make_env(resolve("sac", *overrides, "env.max_episode_steps=20"))
+        check_env_specs(env)
+        assert env.observation_spec["observation"].shape == (dim,)
+        assert env.observation_spec["observation"].dtype == torch.float32
+        assert env.action_spec.dtype == torch.float32 and float(env.action_spec.space.high.max()) == high
+        assert env.rollout(50).shape == (20,)  # the time limit of the config, not the task's
+        env.close()
+
+
+@pytest.mark.slow
 def test_bad_config_fails_before_training(tmp_path):
     proc = run_recipe("sac", "env.name=NoSuchEnv-v0", cwd=tmp_path, expect_ok=False)
     assert proc.returncode != 0
@@ -336,6 +398,12 @@ def test_bad_config_fails_before_training(tmp_path):
     ("algorithm", "overrides", "key"),
     [
         ("td3", ["env.name=Pong-v5"], "env.name"),
+        ("sac", ["env.name=CartPole-v1"], "Discrete action space"),
+        ("sac", ["env.library=brax"], "env.library"),
+        ("sac", ["env.task=walk"], "env.task"),
+        ("td3", ["env.library=dm_control", "env.name=walker", "env.task=fly"], "env.task"),
+        ("td3", ["env.library=dm_control", "env.name=no_such_domain", "env.task=walk"], "env.name"),
+        ("td3", ["env.library=dm_control", "env.name=Hopper-v5"], "env.library"),
         ("sac", ["least.start_frames=2000000"], "least.start_frames"),
         ("sac", ["collector.total_frames=1000", "collector.init_random_frames=100", "least.start_frames=5000"],
          "least.start_frames"),

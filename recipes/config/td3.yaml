@@ -14,8 +14,12 @@ preset: sota                     # backbone settings: sota (TorchRL SOTA recipe)
 resume: null                     # a run's log_dir (or a checkpoint file): continue from its latest checkpoint
 
 env:
-  name: HalfCheetah-v5           # Hopper-v5, Walker2d-v5, HalfCheetah-v5, Ant-v5, Humanoid-v5, pointmaze-{small,medium,large}
-  max_episode_steps: null        # L, the time limit; null: the task's (1000 MuJoCo, 50 small/medium maze, 100 large)
+  library: gymnasium            # gymnasium (env.name: any id with a Box action space) or dm_control (env.name: domain, env.task: task)
+  name: HalfCheetah-v5           # presets: Hopper-v5, Walker2d-v5, HalfCheetah-v5, Ant-v5, Humanoid-v5, pointmaze-{small,medium,large};
+                                 # any other task gets the paper's rule-of-thumb defaults, logged in one line
+  task: null                     # dm_control only: the domain's task (env.name=cheetah env.task=run)
+  max_episode_steps: null        # L, the time limit; null: the task's (1000 MuJoCo and dm_control, 50 small/medium maze, 100 large,
+                                 # a gymnasium id's registered limit)
   maze_reward_type: l2           # pointmaze-* only: l2 (-distance, the paper's L2 reward), dense (exp(-distance)) or sparse
   maze_continuing_task: false    # pointmaze-* only: true runs to the time limit instead of terminating at the goal
 

@@ -67,6 +67,9 @@ class Run:
 
     @property
     def task(self) -> str:
+        """``env.name``, or ``DOMAIN-TASK`` for a dm_control task."""
+        if self.config.get("env.library") == "dm_control":
+            return f"{self.config['env.name']}-{self.config['env.task']}"
         return str(self.config["env.name"])
 
     @property

@@ -22,6 +22,7 @@ from torch import nn
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer, TensorSpec
 from torchrl.envs import (
+    CatTensors,
     Compose,
     DoubleToFloat,
     EnvBase,
@@ -40,7 +41,7 @@ from torchrl.record.loggers import Logger, get_logger
 
 from torchrl_least import LEAST, LEAST_KEYS, AdaptiveGaussianNoise, LEASTValueHook
 from torchrl_least.training.checkpoint import CHECKPOINT_DIR, truncate_csv_scalars
-from torchrl_least.training.presets import env_preset
+from torchrl_least.training.presets import task_preset
 
 __all__ = [
     "ACTIVATIONS",
@@ -116,19 +117,29 @@ def env_seed(seed: int, frames: int) -> int:
 
 # -- environments -------------------------------------------------------------------------------
 def make_base_env(
-    env_name: str, max_episode_steps: int, maze_reward_type: str = "l2", maze_continuing_task: bool = False
+    env_name: str,
+    max_episode_steps: int,
+    maze_reward_type: str = "l2",
+    maze_continuing_task: bool = False,
+    library: str = "gymnasium",
+    task: str | None = None,
 ) -> EnvBase:
-    """One unbatched env of a preset task with float32 observations and a ``StepCounter`` time limit.
+    """One unbatched env of a task with one float32 ``observation`` vector and a ``StepCounter`` time limit.
 
-    A module-level function of plain arguments, so ``ParallelEnv`` can pickle it.
+    A module-level function of plain arguments, so ``ParallelEnv`` can pickle it. Observations
+    that come as several entries (dm_control's, a gymnasium ``Dict`` space) are concatenated
+    into ``observation``, in sorted key order.
 
     Args:
-        env_name: a key of :data:`~torchrl_least.training.ENV_PRESETS`.
+        env_name: a key of :data:`~torchrl_least.training.ENV_PRESETS`, any gymnasium id, or a
+            dm_control domain (``library="dm_control"``).
         max_episode_steps: ``L``: the ``StepCounter`` truncates there.
         maze_reward_type, maze_continuing_task: the mazes' ``reward_type`` and
             ``continuing_task`` (see :func:`~torchrl_least.envs.make_dead_end_pointmaze`).
+        library: ``"gymnasium"`` or ``"dm_control"``.
+        task: the dm_control task of ``env_name``.
     """
-    preset = env_preset(env_name)
+    preset = task_preset(library, env_name, task)
     if preset.kind == "pointmaze":
         from torchrl_least.envs import make_dead_end_pointmaze
 
@@ -138,7 +149,17 @@ def make_base_env(
             reward_type=maze_reward_type,
             continuing_task=maze_continuing_task,
         )
-    return TransformedEnv(GymEnv(preset.env_id), Compose(DoubleToFloat(), StepCounter(max_episode_steps)))
+    if preset.kind == "dm_control":
+        from torchrl.envs import DMControlEnv
+
+        base = DMControlEnv(preset.env_id, preset.task)
+    else:
+        base = GymEnv(preset.env_id)
+    transforms = [DoubleToFloat()]
+    observation_keys = sorted(base.observation_spec.keys(True, True), key=str)
+    if observation_keys != [OBSERVATION_KEY]:
+        transforms.append(CatTensors(in_keys=observation_keys, out_key=OBSERVATION_KEY, del_keys=True))
+    return TransformedEnv(base, Compose(*transforms, StepCounter(max_episode_steps)))
 
 
 def make_env(cfg: DictConfig, num_envs: int = 1, backend: str = "serial") -> TransformedEnv:
@@ -159,6 +180,8 @@ def make_env(cfg: DictConfig, num_envs: int = 1, backend: str = "serial") -> Tra
         cfg.env.max_episode_steps,
         maze_reward_type=cfg.env.maze_reward_type,
         maze_continuing_task=cfg.env.maze_continuing_task,
+        library=cfg.env.get("library", "gymnasium"),
+        task=cfg.env.get("task"),
     )
     if num_envs == 1:
         env = create()  # already a TransformedEnv: extend its transforms rather than nest it

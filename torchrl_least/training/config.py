@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import importlib.util
+import logging
 import math
 import os
 from collections.abc import Iterable, Sequence
@@ -30,10 +31,12 @@ from torchrl_least.training.presets import (
     BACKBONE_PRESETS,
     EARLY_STEP_FRACTION,
     PAPER_BUDGET,
-    env_preset,
+    task_preset,
 )
 
-__all__ = ["command_line_overrides", "overridden_keys", "resolve_config", "validate_config"]
+__all__ = ["command_line_overrides", "overridden_keys", "resolve_config", "task_name", "validate_config"]
+
+log = logging.getLogger("torchrl_least.training")
 
 _LOGGER_BACKENDS = ("csv", "wandb", "tensorboard", "none")
 _WANDB_MODES = ("online", "offline", "disabled")
@@ -135,15 +138,32 @@ def migrate_least_config(least: DictConfig) -> None:
         least.omega_band = [0.25, 0.75]
 
 
+def task_name(env: DictConfig) -> str:
+    """``env.name``, or ``DOMAIN-TASK`` for a dm_control task: the task in run names and titles."""
+    return f"{env.name}-{env.task}" if env.get("library") == "dm_control" else str(env.name)
+
+
 def _fill_task_defaults(cfg: DictConfig, algorithm: str) -> None:
-    """Fills the ``null`` keys whose value depends on the task, the algorithm or the run."""
-    preset = env_preset(cfg.env.name)
-    if cfg.env.max_episode_steps is None:
-        cfg.env.max_episode_steps = preset.max_episode_steps
-    if cfg.optim.gamma is None:
-        cfg.optim.gamma = preset.gamma
-    if cfg.replay_buffer.size is None:
-        cfg.replay_buffer.size = preset.replay_buffer_size
+    """Fills the ``null`` keys whose value depends on the task, the algorithm or the run.
+
+    A task without a preset (:func:`~torchrl_least.training.presets.task_preset`) gets the
+    paper's rule of thumb, and the run logs one line naming every value it chose that way.
+    """
+    if "library" not in cfg.env:  # a config saved before env.library existed (resume)
+        OmegaConf.update(cfg, "env.library", "gymnasium", force_add=True)
+    if "task" not in cfg.env:
+        OmegaConf.update(cfg, "env.task", None, force_add=True)
+    preset = task_preset(cfg.env.library, cfg.env.name, cfg.env.task)
+    derived = {}
+
+    def fill(key: str, value: Any) -> None:
+        if value is not None and OmegaConf.select(cfg, key) is None:
+            OmegaConf.update(cfg, key, value)
+            derived[key] = value
+
+    fill("env.max_episode_steps", preset.max_episode_steps)
+    fill("optim.gamma", preset.gamma)
+    fill("replay_buffer.size", preset.replay_buffer_size)
     if cfg.replay_buffer.device is None:
         cfg.replay_buffer.device = cfg.device
     for key in ("actor_lr", "critic_lr"):
@@ -151,17 +171,21 @@ def _fill_task_defaults(cfg: DictConfig, algorithm: str) -> None:
             cfg.optim[key] = cfg.optim.lr
     least = cfg.least
     migrate_least_config(least)
-    if least.start_frames is None and isinstance(cfg.collector.total_frames, int):
+    if isinstance(cfg.collector.total_frames, int):
         # The paper's start is for a 1M-frame run: keep its fraction of this run's budget.
         fraction = preset.least_start[algorithm] / PAPER_BUDGET
-        least.start_frames = int(round(fraction * cfg.collector.total_frames))
-    if least.omega_scale is None:
-        least.omega_scale = preset.omega_scale[algorithm]
-    if least.early_step is None and isinstance(cfg.env.max_episode_steps, int):
-        least.early_step = max(1, int(round(EARLY_STEP_FRACTION[algorithm] * cfg.env.max_episode_steps)))
+        fill("least.start_frames", int(round(fraction * cfg.collector.total_frames)))
+    fill("least.omega_scale", preset.omega_scale[algorithm])
+    if isinstance(cfg.env.max_episode_steps, int):
+        fill("least.early_step", max(1, int(round(EARLY_STEP_FRACTION[algorithm] * cfg.env.max_episode_steps))))
+    if preset.derived and least.enabled:
+        derived["least.init_episodes"] = least.init_episodes  # K: the yaml's 150 unless given
+    if preset.derived:
+        chosen = ", ".join(f"{key}={value}" for key, value in derived.items())
+        log.info("%s has no preset; defaults derived for %s: %s", task_name(cfg.env), algorithm, chosen or "none")
     if cfg.logger.exp_name is None:
         mode = "least" if least.enabled else "vanilla"
-        cfg.logger.exp_name = f"{algorithm}_{cfg.env.name}_{mode}_seed{cfg.seed}"
+        cfg.logger.exp_name = f"{algorithm}_{task_name(cfg.env)}_{mode}_seed{cfg.seed}"
     if "snapshot_frames" not in cfg.logger:  # a config saved before the key existed (resume)
         cfg.logger.snapshot_frames = []
     if cfg.logger.log_dir is None:
@@ -237,7 +261,7 @@ def validate_config(cfg: DictConfig, algorithm: str) -> None:
     _int(cfg, "seed", 0)
     device = _device(cfg, "device")
     _device(cfg, "replay_buffer.device")
-    env_preset(cfg.env.name)
+    task_preset(cfg.env.library, cfg.env.name, cfg.env.task)
     least_on = bool(cfg.least.enabled)
     steps = cfg.env.max_episode_steps
     if not _is_int(steps) or steps < 1:

@@ -29,7 +29,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.record.loggers import Logger
 
 from torchrl_least import LEAST, LEAST_KEYS
-from torchrl_least.training.presets import env_preset
+from torchrl_least.training.presets import ENV_PRESETS
 
 __all__ = [
     "EVAL_POSITIONS_FILE",
@@ -377,7 +377,7 @@ def evaluate(
     start = time.perf_counter()
     returns, lengths, finals = [], [], []
     successes, first_would_stop = [], []
-    maze = env_preset(env_name)
+    maze = ENV_PRESETS.get(env_name)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(episodes):
             rollout = env.rollout(max_steps, actor, auto_cast_to_device=True, break_when_any_done=True)
@@ -388,7 +388,7 @@ def evaluate(
             first = first_would_stop_step(rollout)
             if first is not None:
                 first_would_stop.append(first)
-            if maze.kind == "pointmaze":
+            if maze is not None and maze.kind == "pointmaze":
                 from torchrl_least.envs import POSITION_KEY, SUCCESS_KEY
 
                 finals.append(rollout["next", POSITION_KEY][-1].cpu())
