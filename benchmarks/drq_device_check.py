@@ -66,7 +66,7 @@ def config(args, batch_size: int | None = None):
     """The recipe's resolved config for ``--env`` (the task's batch size unless ``batch_size``)."""
     overrides = [
         f"env.name={args.env}", f"device={args.device}", "replay_buffer.size=20000",
-        f"logger.log_dir={tempfile.gettempdir()}/drq_device_check",
+        f"logger.log_dir={tempfile.gettempdir()}/drq_device_check", "resume=null",
     ]
     if batch_size is not None:
         overrides.append(f"optim.batch_size={batch_size}")

@@ -52,6 +52,7 @@ def launch(label: str, enabled: str, args, log_dir: Path) -> subprocess.Popen:
         "logger.backend=csv",
         f"logger.log_dir={log_dir}",
         "checkpoint.every=0",
+        "resume=null",  # a demo run again trains again (resume=auto would find the last demo finished)
         f"hydra.run.dir={log_dir}",
     ]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}

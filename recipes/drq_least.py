@@ -13,6 +13,8 @@ is 500k actions and 250k updates.
 
 from __future__ import annotations
 
+import logging
+
 import hydra
 import torch
 import tqdm
@@ -36,6 +38,7 @@ from torchrl_least.training import (
     BatchMetrics,
     LeastRunFiles,
     LossMeter,
+    RunFinished,
     Throughput,
     critic_fau,
     finish_run,
@@ -49,7 +52,11 @@ from torchrl_least.training import (
 
 @hydra.main(version_base=None, config_path="config", config_name="drq")
 def main(cfg: DictConfig) -> None:
-    cfg = resolve_drq_config(cfg)  # presets, resume and every check, before anything is built
+    try:
+        cfg = resolve_drq_config(cfg)  # presets, resume and every check, before anything is built
+    except RunFinished as finished:  # resume=auto on a finished run (a sweep started again): nothing to do
+        logging.getLogger(__name__).info("%s", finished)
+        return
     setup_rendering(cfg.env.gl_backend)  # MUJOCO_GL, before dm_control is imported; fails clearly without GL
     device = torch.device(cfg.device)
     if cfg.num_threads is not None:

@@ -14,6 +14,8 @@ noise with σ* = 0 (exactly zero without LEAST), see ``recipes/sac_least.py``.
 
 from __future__ import annotations
 
+import logging
+
 import hydra
 import torch
 import tqdm
@@ -28,6 +30,7 @@ from torchrl_least.training import (
     BatchMetrics,
     LeastRunFiles,
     LossMeter,
+    RunFinished,
     Throughput,
     critic_fau,
     evaluate,
@@ -94,7 +97,11 @@ def make_update(loss, optimizer, target_updater: SoftUpdate):
 
 @hydra.main(version_base=None, config_path="config", config_name="redq")
 def main(cfg: DictConfig) -> None:
-    cfg = resolve_config(cfg, ALGORITHM)  # presets, resume and every check, before anything is built
+    try:
+        cfg = resolve_config(cfg, ALGORITHM)  # presets, resume and every check, before anything is built
+    except RunFinished as finished:  # resume=auto on a finished run (a sweep started again): nothing to do
+        logging.getLogger(__name__).info("%s", finished)
+        return
     device = torch.device(cfg.device)
     set_num_threads(cfg.num_threads)
     seed_everything(cfg.seed)

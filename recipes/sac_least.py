@@ -15,6 +15,8 @@ cutting early. Without LEAST no β reaches the policy and the noise is exactly z
 
 from __future__ import annotations
 
+import logging
+
 import hydra
 import torch
 import tqdm
@@ -29,6 +31,7 @@ from torchrl_least.training import (
     BatchMetrics,
     LeastRunFiles,
     LossMeter,
+    RunFinished,
     Throughput,
     critic_fau,
     evaluate,
@@ -93,7 +96,11 @@ def make_update(loss, optimizer, target_updater: SoftUpdate):
 
 @hydra.main(version_base=None, config_path="config", config_name="sac")
 def main(cfg: DictConfig) -> None:
-    cfg = resolve_config(cfg, ALGORITHM)  # presets, resume and every check, before anything is built
+    try:
+        cfg = resolve_config(cfg, ALGORITHM)  # presets, resume and every check, before anything is built
+    except RunFinished as finished:  # resume=auto on a finished run (a sweep started again): nothing to do
+        logging.getLogger(__name__).info("%s", finished)
+        return
     device = torch.device(cfg.device)
     set_num_threads(cfg.num_threads)
     seed_everything(cfg.seed)

@@ -9,6 +9,8 @@ is marked ``# LEAST:``.
 
 from __future__ import annotations
 
+import logging
+
 import hydra
 import torch
 import tqdm
@@ -25,6 +27,7 @@ from torchrl_least.training import (
     BatchMetrics,
     LeastRunFiles,
     LossMeter,
+    RunFinished,
     Throughput,
     critic_fau,
     evaluate,
@@ -110,7 +113,11 @@ def make_update(loss, optimizer_critic, optimizer_actor, target_updater: SoftUpd
 
 @hydra.main(version_base=None, config_path="config", config_name="td3")
 def main(cfg: DictConfig) -> None:
-    cfg = resolve_config(cfg, ALGORITHM)  # presets, resume and every check, before anything is built
+    try:
+        cfg = resolve_config(cfg, ALGORITHM)  # presets, resume and every check, before anything is built
+    except RunFinished as finished:  # resume=auto on a finished run (a sweep started again): nothing to do
+        logging.getLogger(__name__).info("%s", finished)
+        return
     device = torch.device(cfg.device)
     set_num_threads(cfg.num_threads)
     seed_everything(cfg.seed)

@@ -554,3 +554,28 @@ def test_state_recipes_actors_map_onto_humanoids_action_bounds():
             action = actor(observation.clone())["action"]
             assert action.abs().max() <= 0.4 + 1e-6
             assert action.abs().max() > 0.39  # saturated pre-activations reach the bound itself
+
+
+def test_resume_auto_continues_the_run_folders_run_or_starts_one(tmp_path):
+    from omegaconf import OmegaConf
+
+    from torchrl_least.training import RunFinished
+
+    run_dir = tmp_path / "run"
+    args = (f"logger.log_dir={run_dir}", "collector.total_frames=2000", "collector.init_random_frames=100",
+            "collector.frames_per_batch=100")
+    fresh = resolve("sac", *args)
+    assert fresh.resume is None  # the default resume=auto, and no checkpoint in the folder yet
+    saved = {"config": OmegaConf.to_container(fresh), "counters": {"frames": 1000, "updates": 0, "batches": 10},
+             "algorithm": "sac"}
+    save_checkpoint(saved, run_dir / "checkpoints" / "ckpt_0000001000.pt")
+    resumed = resolve("sac", *args, "optim.lr=1e-3")
+    assert resumed.resume == str(run_dir / "checkpoints" / "ckpt_0000001000.pt")
+    assert resumed.optim.lr == 1e-3 and resumed.collector.total_frames == 2000  # the saved config + this command line
+    assert resolve("sac", *args, "resume=null").resume is None  # null: always a fresh run
+    saved["counters"]["frames"] = 2000
+    save_checkpoint(saved, run_dir / "checkpoints" / "ckpt_0000002000.pt")
+    with pytest.raises(RunFinished, match="already finished"):
+        resolve("sac", *args)
+    extended = resolve("sac", *args[:1], "collector.total_frames=3000", *args[2:])  # a larger budget extends it
+    assert extended.resume.endswith("ckpt_0000002000.pt") and extended.collector.total_frames == 3000

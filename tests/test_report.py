@@ -281,11 +281,21 @@ def test_launcher_configs_compose(launcher):
     pytest.importorskip(plugin[launcher], reason='pip install -e ".[sweep]"')
     with hydra.initialize_config_dir(config_dir=str(CONFIG_DIR), version_base=None):
         cfg = hydra.compose(config_name="sac", overrides=[f"hydra/launcher={launcher}"], return_hydra_config=True)
+        sized = hydra.compose(
+            config_name="sac", return_hydra_config=True,
+            overrides=[f"hydra/launcher={launcher}", "resources.cpus=8", "resources.gpus=1", "resources.time_min=600",
+                       "resources.mem_gb=16"],
+        )
     if launcher == "local":
         assert cfg.hydra.launcher._target_.endswith("JoblibLauncher") and cfg.hydra.launcher.n_jobs == 2
     else:
-        assert cfg.hydra.launcher._target_.endswith("SlurmLauncher") and cfg.hydra.launcher.timeout_min > 0
-        assert "export OMP_NUM_THREADS=4" in list(cfg.hydra.launcher.setup)
+        assert cfg.hydra.launcher._target_.endswith("SlurmLauncher") and cfg.hydra.launcher.timeout_min == 2880
+        assert "export OMP_NUM_THREADS=4" in list(cfg.hydra.launcher.setup) and cfg.hydra.launcher.cpus_per_task == 4
+        # Per-job resources come from the recipe's `resources` group; a timed-out job is requeued.
+        launcher_cfg = sized.hydra.launcher
+        assert (launcher_cfg.cpus_per_task, launcher_cfg.gpus_per_node, launcher_cfg.timeout_min, launcher_cfg.mem_gb) == (
+            8, 1, 600, 16)
+        assert "export OMP_NUM_THREADS=8" in list(launcher_cfg.setup) and launcher_cfg.max_num_timeout >= 1
 
 
 def test_multirun_gives_each_job_its_run_folder(tmp_path):

@@ -14,7 +14,8 @@ defaults:
 
 seed: 0                          # seeds torch, numpy, random and the envs
 device: cpu                      # networks, losses and sampled batches (cpu, cuda, cuda:1, ...); the env steps on the CPU
-resume: null                     # a run's log_dir (or a checkpoint file): continue from its latest checkpoint
+resume: auto                     # auto: continue the run folder's run if it holds a checkpoint (a restarted or
+                                 # requeued job), else start; a run's log_dir or a checkpoint file; null: always start afresh
 num_threads: null                # torch's CPU threads; null: PyTorch's default (one per core). On a shared machine 1 is often
                                  # much faster: a busy core stalls every parallel op of the others
 
@@ -84,3 +85,9 @@ checkpoint:
   every: 100_000                 # env frames between two checkpoints (one is always written at the end); 0: only the end
   keep: 2                        # most recent checkpoints kept
   save_buffer: false             # also save the replay buffer (21 kB per transition); false: a resumed run refills it
+
+resources:                       # what one job asks a cluster for (hydra/launcher=slurm reads these; local runs ignore them)
+  cpus: 4                        # cores per job (the env steps on the CPU; torch gets OMP_NUM_THREADS=cpus)
+  gpus: 1                        # GPUs per job (DrQ-v2 trains on the GPU: device=cuda)
+  time_min: 2880                 # wall-clock limit per job, in minutes (a requeued job resumes: resume=auto)
+  mem_gb: 32                     # host memory per job (a 1M-transition replay buffer fits in a few GB)

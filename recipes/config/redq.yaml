@@ -17,7 +17,8 @@ seed: 0                          # seeds torch, numpy, random and the envs
 device: cpu                      # networks, losses and sampled batches (cpu, cuda, cuda:1, ...); envs step on the CPU
 num_threads: null                # torch CPU threads for this run; null: one per core (two runs side by side: 1 each)
 preset: sota                     # backbone settings: sota (TorchRL SOTA recipe) or paper (Table tab.4)
-resume: null                     # a run's log_dir (or a checkpoint file): continue from its latest checkpoint
+resume: auto                     # auto: continue the run folder's run if it holds a checkpoint (a restarted or
+                                 # requeued job), else start; a run's log_dir or a checkpoint file; null: always start afresh
 
 env:
   library: gymnasium            # gymnasium (env.name: any id with a Box action space) or dm_control (env.name: domain, env.task: task)
@@ -92,3 +93,9 @@ compile:
   compile: false                 # torch.compile the update step
   compile_mode: null             # torch.compile mode; null: reduce-overhead (default with cudagraphs)
   cudagraphs: false              # CUDA-graph the update step (device=cuda only)
+
+resources:                       # what one job asks a cluster for (hydra/launcher=slurm reads these; local runs ignore them)
+  cpus: 4                        # cores per job (the env steps on the CPU; torch gets OMP_NUM_THREADS=cpus)
+  gpus: 0                        # GPUs per job (1 with device=cuda)
+  time_min: 2880                 # wall-clock limit per job, in minutes (a requeued job resumes: resume=auto)
+  mem_gb: 32                     # host memory per job (a 1M-transition replay buffer fits in a few GB)

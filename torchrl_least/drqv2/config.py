@@ -26,6 +26,7 @@ from torchrl_least.training.config import (  # the same checks, so errors read a
     command_line_overrides,
     migrate_least_config,
     overridden_keys,
+    resolve_auto_resume,
     validate_stop_rule,
 )
 
@@ -48,6 +49,7 @@ def resolve_drq_config(cfg: DictConfig, overrides: Sequence[str] | None = None) 
     """
     explicit = overridden_keys(command_line_overrides() if overrides is None else overrides)
     cfg = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
+    resolve_auto_resume(cfg, explicit)
     if cfg.get("resume"):
         checkpoint = find_checkpoint(cfg.resume)
         saved = load_checkpoint(checkpoint, mmap=True)

@@ -37,7 +37,7 @@ from torchrl_least.training.checkpoint import (
     save_checkpoint,
     truncate_csv_scalars,
 )
-from torchrl_least.training.config import resolve_config, validate_config
+from torchrl_least.training.config import RunFinished, resolve_auto_resume, resolve_config, validate_config
 from torchrl_least.training.diagnostics import (
     STOP_STEPS_FILE,
     LeastRunFiles,
@@ -71,6 +71,7 @@ from torchrl_least.training.presets import (
 from torchrl_least.training.run import finish_run, start_run
 
 __all__ = [
+    "RunFinished",
     "ACTIVATIONS",
     "ALGORITHMS",
     "BACKBONE_PRESETS",
@@ -120,6 +121,7 @@ __all__ = [
     "maybe_compile",
     "next_multiple",
     "prepare_run_dir",
+    "resolve_auto_resume",
     "resolve_config",
     "save_checkpoint",
     "seed_everything",

@@ -395,15 +395,17 @@ def make_logger(cfg: DictConfig, resume_frames: int | None = None, resume_state:
     Args:
         cfg: the resolved config.
         resume_frames: on resume, the checkpoint's frames: CSV rows logged after them by the
-            interrupted run are dropped, since the resumed run logs those frames again.
+            interrupted run are dropped, since the resumed run logs those frames again. A fresh
+            run (``None``) drops every row already in its folder.
         resume_state: on resume, what :func:`logger_state` returned when the checkpoint was
             written (the wandb run id, so the resumed run continues the same wandb run).
     """
     backend = cfg.logger.backend
     if backend in (None, "", "none"):
         return None
-    if resume_frames is not None:
-        truncate_csv_scalars(os.path.join(cfg.logger.log_dir, cfg.logger.exp_name), resume_frames)
+    # Rows past the checkpoint (resume), or every row (a fresh start in a folder where a killed run
+    # logged before its first checkpoint), would be logged twice: drop them first.
+    truncate_csv_scalars(os.path.join(cfg.logger.log_dir, cfg.logger.exp_name), -1 if resume_frames is None else resume_frames)
     if backend == "wandb":
         offline = cfg.logger.mode == "offline"
         if offline:

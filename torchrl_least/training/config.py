@@ -34,7 +34,15 @@ from torchrl_least.training.presets import (
     task_preset,
 )
 
-__all__ = ["command_line_overrides", "overridden_keys", "resolve_config", "task_name", "validate_config"]
+__all__ = [
+    "RunFinished",
+    "command_line_overrides",
+    "overridden_keys",
+    "resolve_auto_resume",
+    "resolve_config",
+    "task_name",
+    "validate_config",
+]
 
 log = logging.getLogger("torchrl_least.training")
 
@@ -73,6 +81,51 @@ def _hydra_output_dir() -> str | None:
     return HydraConfig.get().runtime.output_dir if HydraConfig.initialized() else None
 
 
+class RunFinished(Exception):
+    """``resume=auto`` found the run folder's run already at ``collector.total_frames``: nothing to do.
+
+    The recipes catch it and exit with success, so that a restarted sweep (a SLURM array run
+    again, a requeued job that had in fact finished) skips its finished jobs.
+    """
+
+
+def resolve_auto_resume(cfg: DictConfig, explicit: Iterable[str] = ()) -> None:
+    """Turns ``resume=auto`` into the run folder (it holds a checkpoint) or ``None`` (a fresh run).
+
+    The run folder is ``logger.log_dir``, or Hydra's output folder when that is ``null``: a
+    multirun job's folder is the same each time the job is launched, so a preempted or killed
+    job that is started again continues from its own latest checkpoint with no ``resume=``.
+
+    Args:
+        cfg: the composed config, changed in place.
+        explicit: the keys given on the command line (a ``collector.total_frames`` there may
+            extend a finished run).
+
+    Raises:
+        RunFinished: the folder's latest checkpoint is already at ``collector.total_frames``
+            (and the command line does not extend the budget).
+    """
+    if cfg.get("resume") != "auto":
+        return
+    run_dir = cfg.logger.get("log_dir") or _hydra_output_dir()
+    cfg.resume = None
+    if run_dir is None:
+        return
+    run_dir = os.path.abspath(os.path.expanduser(run_dir))
+    try:
+        checkpoint = find_checkpoint(run_dir)
+    except ValueError:
+        return  # no checkpoint yet: a fresh run
+    saved = load_checkpoint(checkpoint, mmap=True)
+    frames, total = saved["counters"]["frames"], saved["config"]["collector"]["total_frames"]
+    if "collector.total_frames" in set(explicit):
+        total = cfg.collector.total_frames
+    if frames >= total:
+        raise RunFinished(f"resume=auto: {run_dir} already finished ({frames} of {total} frames); nothing to do")
+    log.info("resume=auto: %s holds a checkpoint at %d frames; continuing that run", run_dir, frames)
+    cfg.resume = run_dir
+
+
 def resolve_config(cfg: DictConfig, algorithm: str, overrides: Sequence[str] | None = None) -> DictConfig:
     """The run's final config: presets applied, ``null`` keys filled, checked.
 
@@ -86,12 +139,14 @@ def resolve_config(cfg: DictConfig, algorithm: str, overrides: Sequence[str] | N
 
     Raises:
         ValueError: on a bad config, naming the key (see :func:`validate_config`).
+        RunFinished: ``resume=auto`` and the run folder's run is already finished.
     """
     if algorithm not in ALGORITHMS:
         raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
     explicit = overridden_keys(command_line_overrides() if overrides is None else overrides)
     resumed_frames = None
     cfg = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
+    resolve_auto_resume(cfg, explicit)
     if cfg.get("resume"):
         checkpoint = find_checkpoint(cfg.resume)
         saved = load_checkpoint(checkpoint, mmap=True)

@@ -1,21 +1,22 @@
 # SLURM multirun through submitit (pip install -e ".[sweep]"): one array task per job.
-#   python recipes/sac_least.py -m hydra/launcher=slurm hydra.launcher.partition=<partition> seed=0,1,2,3,4 least.enabled=true,false
-# The values below are placeholders for a 1M-frame state-based run; set the partition (and the
-# account, if your cluster needs one) on the command line or in a copy of this file. DrQ-v2 needs
-# a GPU: hydra.launcher.gpus_per_node=1 device=cuda.
+#   python recipes/td3_least.py -m hydra/launcher=slurm hydra.launcher.partition=<partition> seed=0,1,2,3,4 least.enabled=true,false
+# Per-job CPUs, GPUs, time and memory come from the recipe's `resources` group (resources.cpus=8
+# resources.time_min=600 on the command line); the partition (and the account, where the cluster
+# needs one) from here or the command line. A job that times out or is preempted is requeued (up to
+# max_num_timeout times) and continues from its run folder's latest checkpoint (resume=auto).
 defaults:
   - submitit_slurm  # hydra-submitit-launcher's config; the keys below override it
 
 partition: null     # your cluster's partition (required by most clusters)
 account: null       # the account to charge, where the cluster asks for one
-timeout_min: 2880   # 48 h per job: a 1M-frame TD3 / SAC run on a few CPU cores, with margin
-cpus_per_task: 4    # cores per job (the env steps on the CPU)
-gpus_per_node: 0    # 1 for DrQ-v2 (device=cuda) or GPU training
+timeout_min: ${resources.time_min}
+cpus_per_task: ${resources.cpus}
+gpus_per_node: ${resources.gpus}
+mem_gb: ${resources.mem_gb}
 tasks_per_node: 1   # one recipe process per job
 nodes: 1
-mem_gb: 32          # host memory per job (a 1M-transition replay buffer on the CPU fits in a few GB)
 array_parallelism: 64  # array tasks running at once
-max_num_timeout: 0  # no requeue: a requeued job would restart its run from frame 0; continue one with resume=<run folder>
+max_num_timeout: 3  # requeues after a timeout or preemption; each resumes from the job's latest checkpoint
 setup:              # shell lines run before each job
-  - export OMP_NUM_THREADS=${hydra.launcher.cpus_per_task}
+  - export OMP_NUM_THREADS=${resources.cpus}
   - export MUJOCO_GL=egl
