@@ -28,6 +28,7 @@ from torchrl_least.training import (
     LeastRunFiles,
     LossMeter,
     RunFinished,
+    RuntimeState,
     Throughput,
     critic_fau,
     evaluate,
@@ -168,6 +169,12 @@ def main(cfg: DictConfig) -> None:
 
     updates_per_batch = int(cfg.collector.frames_per_batch * cfg.optim.utd_ratio)
     batch_metrics, loss_meter, timer = BatchMetrics(least), LossMeter(), Throughput()
+    # A resume continues the checkpoint's episodes and metric windows: the envs' simulator states, the
+    # collector's carrier and the meters go in every checkpoint (gymnasium MuJoCo envs, one or serial).
+    checkpointer.attach_runtime(
+        RuntimeState(collector, train_env, eval_env, {"batch_metrics": batch_metrics, "losses": loss_meter}),
+        parts,
+    )
     next_eval = next_multiple(counters.frames, cfg.logger.eval_every)
     pbar = tqdm.tqdm(total=cfg.collector.total_frames, initial=counters.frames, desc=f"TD3 {cfg.env.name}")
 
@@ -205,11 +212,12 @@ def main(cfg: DictConfig) -> None:
         timer.mark(None)  # evaluation, logging and checkpoints are not throughput
 
     pbar.close()
-    collector.shutdown()
-    eval_env.close()
     least_files.update(counters.frames, final=True)
+    # The final checkpoint before the shutdown: it saves the envs' state (a longer budget resumes them).
     finish_run(checkpointer, counters, parts, replay_buffer, logger,
                batch_metrics.compute() | loss_meter.compute() | timer.summary())
+    collector.shutdown()
+    eval_env.close()
 
 
 if __name__ == "__main__":

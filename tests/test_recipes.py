@@ -248,44 +248,6 @@ def test_sac_pointmaze_parallel_envs(tmp_path):
     assert config["least"]["early_step"] == 20  # 0.4 L for SAC
 
 
-@pytest.mark.slow
-def test_sigkill_then_resume_ends_at_total_frames(tmp_path):
-    log_dir = tmp_path / "run"
-    total = 2500
-    command = recipe_command(
-        "td3", *SMOKE, f"collector.total_frames={total}", "logger.eval_every=0", "logger.backend=csv",
-        f"logger.log_dir={log_dir}",
-    )
-    with open(tmp_path / "killed.log", "w") as out:
-        proc = subprocess.Popen(command, cwd=tmp_path, env=recipe_env(), stdout=out, stderr=subprocess.STDOUT)
-        try:
-            deadline = time.monotonic() + TIMEOUT
-            while not checkpoints(log_dir):
-                assert proc.poll() is None, (tmp_path / "killed.log").read_text()[-3000:]
-                assert time.monotonic() < deadline, "no checkpoint appeared"
-                time.sleep(0.1)
-            os.kill(proc.pid, signal.SIGKILL)
-        finally:
-            proc.wait(timeout=60)
-    assert proc.returncode == -signal.SIGKILL
-    latest = checkpoints(log_dir)[-1]  # what the resumed run starts from
-    saved = load_checkpoint(latest)
-    assert saved["counters"]["frames"] < total
-
-    result = run_recipe("td3", f"resume={log_dir}", cwd=tmp_path)
-    frames, restored = resumed_least_state(result.stdout + result.stderr)
-    assert frames == saved["counters"]["frames"]
-    saved_least = saved["state_dicts"]["least"]["_extra_state"]
-    assert restored["least/num_cuts"] == saved_least["num_cuts"]
-    assert restored["least/episodes"] == saved_least["episodes_seen"]
-    assert restored["least/frames_to_time_limit"] == saved_least["frames_to_time_limit"]
-    final = load_checkpoint(checkpoints(log_dir)[-1])
-    assert final["counters"]["frames"] == total
-    assert final["state_dicts"]["least"]["_extra_state"]["frames_seen"] == total
-    steps = [step for step, _ in scalars(log_dir, "least/num_cuts")]
-    assert steps == sorted(set(steps)), "rows the killed run logged after its checkpoint must not repeat"
-
-
 def _logged(log_dir: Path) -> dict[str, list[tuple[int, float]]]:
     """Every scalar a run logged except wall-clock times (``time/*``, ``eval/time``)."""
     out = {}
@@ -579,3 +541,73 @@ def test_resume_auto_continues_the_run_folders_run_or_starts_one(tmp_path):
         resolve("sac", *args)
     extended = resolve("sac", *args[:1], "collector.total_frames=3000", *args[2:])  # a larger budget extends it
     assert extended.resume.endswith("ckpt_0000002000.pt") and extended.collector.total_frames == 3000
+
+
+def _assert_same_state(a, b, path: str = "") -> None:
+    """Two checkpoint trees are equal bit for bit (tensors with NaNs in the same places)."""
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for key in a:
+            _assert_same_state(a[key], b[key], f"{path}/{key}")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), path
+        for index, (x, y) in enumerate(zip(a, b, strict=True)):
+            _assert_same_state(x, y, f"{path}[{index}]")
+    elif torch.is_tensor(a):
+        torch.testing.assert_close(b, a, rtol=0, atol=0, equal_nan=True, msg=path)
+    elif isinstance(a, np.ndarray):
+        np.testing.assert_array_equal(b, a, err_msg=path)
+    else:
+        assert a == b, path
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("algorithm", "task"), [("sac", "Hopper-v5"), ("td3", "pointmaze-small")])
+def test_sigkill_then_resume_equals_the_uninterrupted_run(tmp_path, algorithm, task):
+    """A run killed with SIGKILL and started again ends where the uninterrupted run of its seed does.
+
+    Bit for bit: every scalar logged after the checkpoint it resumed from, the reflection sets,
+    β, the counters, the networks and the optimisers.
+    """
+    total = 2000
+    overrides = [*[o for o in SMOKE if not o.startswith(("collector.total_frames", "env.max_episode_steps"))],
+                 f"collector.total_frames={total}", f"env.name={task}", "seed=5", "num_threads=1",
+                 "logger.backend=csv", "checkpoint.save_buffer=true"]
+    if not task.startswith("pointmaze"):
+        overrides.append("env.max_episode_steps=50")  # the small maze's own limit is 50 too
+    run_recipe(algorithm, *overrides, f"logger.log_dir={tmp_path / 'whole'}", cwd=tmp_path)
+
+    killed = tmp_path / "killed"
+    command = recipe_command(algorithm, *overrides, f"logger.log_dir={killed}", f"hydra.run.dir={killed}")
+    proc = subprocess.Popen(command, cwd=tmp_path, env=recipe_env(), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + TIMEOUT
+    while not [p for p in checkpoints(killed) if int(p.stem.split("_")[1]) >= 1000]:
+        assert proc.poll() is None, "the run ended before it could be killed"
+        assert time.monotonic() < deadline
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=60)
+    resumed_from = load_checkpoint(find_checkpoint(killed))["counters"]["frames"]
+    assert 1000 <= resumed_from < total
+    again = subprocess.run(command, cwd=tmp_path, env=recipe_env(), capture_output=True, text=True, timeout=TIMEOUT)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert f"holds a checkpoint at {resumed_from} frames" in again.stdout + again.stderr
+
+    whole, restarted = _logged(tmp_path / "whole"), _logged(killed)
+    assert whole.keys() == restarted.keys()
+    compared = 0
+    for name in whole:
+        after = [row for row in whole[name] if row[0] > resumed_from]
+        assert [row for row in restarted[name] if row[0] > resumed_from] == after, name
+        compared += len(after)
+    assert compared > 100 and any(row[0] > resumed_from for row in whole["eval/episode_return"])
+    final_whole = load_checkpoint(checkpoints(tmp_path / "whole")[-1])
+    final_restarted = load_checkpoint(checkpoints(killed)[-1])
+    assert final_whole["counters"] == final_restarted["counters"] and final_whole["counters"]["frames"] == total
+    least = final_whole["state_dicts"]["least"]
+    assert least["_extra_state"]["episodes_seen"] > 2 and least["_extra_state"]["num_cuts"] > 0
+    assert torch.isfinite(least["episode_traces"]).any()  # the sets and traces compared are not empty
+    _assert_same_state(final_whole["state_dicts"], final_restarted["state_dicts"])
+    _assert_same_state(final_whole["rng"]["torch"], final_restarted["rng"]["torch"])
+    assert (tmp_path / "whole" / STOP_STEPS_FILE).read_text() == (killed / STOP_STEPS_FILE).read_text()

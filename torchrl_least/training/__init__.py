@@ -44,6 +44,7 @@ from torchrl_least.training.diagnostics import (
     find_start_set,
     read_stop_steps,
 )
+from torchrl_least.training.env_state import RuntimeState
 from torchrl_least.training.metrics import (
     EVAL_POSITIONS_FILE,
     BatchMetrics,
@@ -72,6 +73,7 @@ from torchrl_least.training.run import finish_run, start_run
 
 __all__ = [
     "RunFinished",
+    "RuntimeState",
     "ACTIVATIONS",
     "ALGORITHMS",
     "BACKBONE_PRESETS",

@@ -187,6 +187,8 @@ class Checkpointer:
         self.config = config
         self.algorithm = algorithm
         self.logger = None
+        self.runtime = None  # a RuntimeState: the envs' and the collector's state, saved when it can be
+        self._resumed: dict[str, Any] | None = None
         self.next_frames: int | None = None
         self._schedule_after(0)
 
@@ -207,6 +209,7 @@ class Checkpointer:
             "rng": get_rng_state(),
             "replay_buffer": replay_buffer.state_dict() if self.save_buffer and replay_buffer is not None else None,
             "extra": {"logger": logger_state(self.logger)},
+            "runtime": self.runtime.state_dict() if self.runtime is not None else None,
         }
         path = save_checkpoint(state, self.directory / f"ckpt_{counters.frames:010d}.pt")
         self._schedule_after(counters.frames)
@@ -251,4 +254,29 @@ class Checkpointer:
         set_rng_state(state["rng"])
         counters = Counters(**state["counters"])
         self._schedule_after(counters.frames)
+        self._resumed = {"runtime": state.get("runtime"), "rng": state["rng"], "state_dicts": saved}
         return counters, state["extra"]
+
+    def attach_runtime(self, runtime, parts: dict[str, Any]) -> bool:
+        """Saves ``runtime`` (a :class:`~torchrl_least.training.env_state.RuntimeState`) from now on; on a
+        resume, restores it first.
+
+        Call it once the collector is built: building it resets the envs and calls the policy
+        once, which drew random numbers, cleared LEAST's episodes in progress and counted a
+        frame in the noise module; every part and the RNG states are restored again with the
+        envs' state.
+
+        Returns:
+            Whether the run continues the checkpoint's episodes (``False``: a fresh run, or envs
+            whose state is not saved, which start new episodes).
+        """
+        self.runtime = runtime
+        resumed, self._resumed = self._resumed, None
+        if resumed is None:
+            return False
+        if not runtime.load_state_dict(resumed["runtime"]):
+            return False
+        for name, state in resumed["state_dicts"].items():
+            parts[name].load_state_dict(state)
+        set_rng_state(resumed["rng"])
+        return True

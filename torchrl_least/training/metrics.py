@@ -98,6 +98,15 @@ class BatchMetrics:
         self.batches = 0
         self.policy_batches = 0
 
+    def state_dict(self) -> dict:
+        """The window so far (a checkpoint mid-window resumes it: the next log is the same)."""
+        return {"sums": {k: v.clone() for k, v in self.sums.items()}, "batches": self.batches,
+                "policy_batches": self.policy_batches}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.sums = {k: v.clone() for k, v in state["sums"].items()}
+        self.batches, self.policy_batches = state["batches"], state["policy_batches"]
+
     def _add(self, name: str, value: torch.Tensor) -> None:
         value = value.detach().float()
         self.sums[name] = self.sums[name] + value if name in self.sums else value
@@ -239,6 +248,14 @@ class LossMeter:
     def __init__(self) -> None:
         self.sums: dict[str, torch.Tensor] = {}
         self.counts: dict[str, int] = {}
+
+    def state_dict(self) -> dict:
+        """The window so far (a checkpoint mid-window resumes it: the next log is the same)."""
+        return {"sums": {k: v.clone() for k, v in self.sums.items()}, "counts": dict(self.counts)}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.sums = {k: v.clone() for k, v in state["sums"].items()}
+        self.counts = dict(state["counts"])
 
     def add(self, losses: TensorDictBase) -> None:
         """Adds one update's (detached) losses."""
