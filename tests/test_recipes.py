@@ -133,6 +133,28 @@ def resolve(algorithm: str, *overrides: str):
     return resolve_config(compose(algorithm, *overrides), algorithm, overrides=list(overrides))
 
 
+def assert_run_is_consistent(log_dir: Path, total: int = 1000, max_steps: int = 50, start: int = 300,
+                             random_frames: int = 300) -> None:
+    """What a smoke run logged agrees with itself and with its config, beyond being there.
+
+    Cuts per batch add up to the final count and to the cut-step histogram; lengths, shares and
+    steps stay in their ranges; losses appear only after the warm-up; LEAST is off before its
+    start and on after it; the last row is at the budget.
+    """
+    cuts = scalars(log_dir, "least/cuts")
+    num_cuts = scalars(log_dir, "least/num_cuts")
+    assert sum(value for _, value in cuts) == num_cuts[-1][1] > 0  # logger.log_every=1: every batch
+    assert read_stop_steps(log_dir / STOP_STEPS_FILE).sum() == num_cuts[-1][1]
+    assert all(1 <= value <= max_steps for _, value in scalars(log_dir, "train/episode_length"))
+    assert all(0.0 <= value <= 1.0 for _, value in scalars(log_dir, "least/cut_fraction"))
+    assert all(0 <= value < max_steps for _, value in scalars(log_dir, "least/median_cut_step"))
+    losses = scalars(log_dir, "train/loss_qvalue")
+    assert losses[0][0] >= random_frames and all(np.isfinite(value) for _, value in losses)
+    active = scalars(log_dir, "least/active")
+    assert all(value == 0.0 for step, value in active if step < start) and active[-1][1] == 1.0
+    assert num_cuts[-1][0] == total and [step for step, _ in num_cuts] == sorted({step for step, _ in num_cuts})
+
+
 # -- smoke runs ---------------------------------------------------------------------------------
 @pytest.mark.slow
 def test_td3_smoke_logs_cuts_eval_checkpoints_and_resumes(tmp_path):
@@ -144,6 +166,7 @@ def test_td3_smoke_logs_cuts_eval_checkpoints_and_resumes(tmp_path):
         assert scalars(log_dir, name), name
     assert scalars(log_dir, "least/num_cuts")[-1][1] > 0, "LEAST never cut"
     assert max(value for _, value in scalars(log_dir, "least/cuts")) > 0
+    assert_run_is_consistent(log_dir)
     # The cut diagnostics: the histogram counts every cut, the start set holds the active episodes,
     # and the shadow evaluation judged the evaluation episodes.
     stop_steps = read_stop_steps(log_dir / STOP_STEPS_FILE)
@@ -227,7 +250,8 @@ def test_redq_smoke_batched_envs(tmp_path):
     )
     for name in TRAIN_METRICS + LEAST_METRICS + ["train/alpha", "train/loss_alpha"]:
         assert scalars(log_dir, name), name
-    assert scalars(log_dir, "least/num_cuts")[-1][1] > 0
+    assert_run_is_consistent(log_dir)
+    assert all(value > 0 for _, value in scalars(log_dir, "train/alpha"))
     assert least_state(checkpoints(log_dir)[-1])["frames_seen"] == 1000
 
 
@@ -242,7 +266,7 @@ def test_sac_pointmaze_parallel_envs(tmp_path):
     scores = scalars(log_dir, "eval/normalized_score")
     assert scores and all(0.0 <= value <= 100.0 for _, value in scores)
     assert scalars(log_dir, "eval/success")
-    assert scalars(log_dir, "least/num_cuts")[-1][1] > 0
+    assert_run_is_consistent(log_dir)
     config = load_checkpoint(checkpoints(log_dir)[-1])["config"]
     assert config["optim"]["gamma"] == 0.95 and config["env"]["max_episode_steps"] == 50
     assert config["least"]["early_step"] == 20  # 0.4 L for SAC
