@@ -328,6 +328,7 @@ def validate_config(cfg: DictConfig, algorithm: str) -> None:
             )
         raise ValueError(f"env.max_episode_steps must be an int >= 1, got {steps!r}")
     _choice(cfg, "env.maze_reward_type", _MAZE_REWARDS)
+    _choice(cfg, "env.maze_continuing_task", (True, False))
 
     total = _int(cfg, "collector.total_frames", 1)
     per_batch = _int(cfg, "collector.frames_per_batch", 1)
