@@ -75,6 +75,9 @@ def make_loss_module(cfg: DictConfig, actor, critic, action_spec) -> tuple[REDQL
         action_spec=action_spec,  # target entropy −|A|
     )
     loss_module.make_value_estimator(gamma=cfg.optim.gamma)
+    # REDQLoss registers its target-entropy buffer at its first loss: register it now, so that a
+    # checkpoint (which holds it) loads into a freshly built loss on resume.
+    _ = loss_module.target_entropy
     return loss_module, SoftUpdate(loss_module, eps=cfg.optim.target_update_polyak)
 
 
@@ -200,7 +203,7 @@ def main(cfg: DictConfig) -> None:
     least_files.update(counters.frames, final=True)
     # The final checkpoint before the shutdown: it saves the envs' state (a longer budget resumes them).
     finish_run(checkpointer, counters, parts, replay_buffer, logger,
-               batch_metrics.compute() | loss_meter.compute() | timer.summary())
+               lambda: batch_metrics.compute() | loss_meter.compute() | timer.summary())
     collector.shutdown()
     eval_env.close()
 

@@ -215,7 +215,7 @@ def main(cfg: DictConfig) -> None:
     least_files.update(counters.frames, final=True)
     # The final checkpoint before the shutdown: it saves the envs' state (a longer budget resumes them).
     finish_run(checkpointer, counters, parts, replay_buffer, logger,
-               batch_metrics.compute() | loss_meter.compute() | timer.summary())
+               lambda: batch_metrics.compute() | loss_meter.compute() | timer.summary())
     collector.shutdown()
     eval_env.close()
 

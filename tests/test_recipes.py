@@ -253,6 +253,10 @@ def test_redq_smoke_batched_envs(tmp_path):
     assert_run_is_consistent(log_dir)
     assert all(value > 0 for _, value in scalars(log_dir, "train/alpha"))
     assert least_state(checkpoints(log_dir)[-1])["frames_seen"] == 1000
+    # A resume of the two serial envs (REDQ's loss registers a buffer lazily: it must load too).
+    proc = run_recipe("redq", f"resume={log_dir}", "collector.total_frames=1200", cwd=tmp_path)
+    assert "starts new episodes" not in proc.stdout + proc.stderr  # the envs' state was restored
+    assert least_state(checkpoints(log_dir)[-1])["frames_seen"] == 1200
 
 
 @pytest.mark.slow

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Callable
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
@@ -65,10 +66,16 @@ def finish_run(
     parts: dict[str, Any],
     replay_buffer,
     logger: Logger | None,
-    summary: dict[str, float],
+    summary: dict[str, float] | Callable[[], dict[str, float]],
 ) -> None:
-    """Writes the final checkpoint, logs ``summary`` at the last frame and closes the logger."""
+    """Writes the final checkpoint, logs ``summary`` at the last frame and closes the logger.
+
+    ``summary`` may be a function (``lambda: meters.compute() | ...``): it is called after the
+    checkpoint is written, so that the checkpoint keeps the metric windows it empties, and a run
+    extended from it logs the same as a run that had the longer budget from the start.
+    """
     checkpointer.save(counters, parts, replay_buffer)
+    summary = summary() if callable(summary) else summary
     log_metrics(logger, summary, counters.frames)
     log.info("done: %d frames, %d updates, %s", counters.frames, counters.updates, summary)
     close_logger(logger)
