@@ -642,3 +642,12 @@ def test_sigkill_then_resume_equals_the_uninterrupted_run(tmp_path, algorithm, t
     _assert_same_state(final_whole["state_dicts"], final_restarted["state_dicts"])
     _assert_same_state(final_whole["rng"]["torch"], final_restarted["rng"]["torch"])
     assert (tmp_path / "whole" / STOP_STEPS_FILE).read_text() == (killed / STOP_STEPS_FILE).read_text()
+
+
+def test_a_task_whose_package_is_missing_is_a_config_error():
+    import importlib.util
+
+    if importlib.util.find_spec("Box2D") is not None:
+        pytest.skip("Box2D is installed here: LunarLander builds")
+    with pytest.raises(ValueError, match=re.escape("env.name='LunarLanderContinuous-v3' needs a package")):
+        resolve("sac", "env.name=LunarLanderContinuous-v3")

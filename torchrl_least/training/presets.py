@@ -247,7 +247,10 @@ def _derived_gym_preset(name: str) -> EnvPreset:
             f"env.name: {name!r} is not a registered gymnasium id ({err}); presets are {sorted(ENV_PRESETS)}, "
             "and any registered id with a Box action space works"
         ) from None
-    env = gym.make(spec)
+    try:
+        env = gym.make(spec)
+    except gym.error.DependencyNotInstalled as err:
+        raise ValueError(f"env.name={name!r} needs a package that is not installed: {err}") from None
     try:
         action_space, observation_space = env.action_space, env.observation_space
     finally:
