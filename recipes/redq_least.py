@@ -54,6 +54,7 @@ from torchrl_least.training import (
     seed_everything,
     set_num_threads,
     start_run,
+    task_name,
 )
 
 ALGORITHM = "redq"
@@ -164,7 +165,7 @@ def main(cfg: DictConfig) -> None:
         parts,
     )
     next_eval = next_multiple(counters.frames, cfg.logger.eval_every)
-    pbar = tqdm.tqdm(total=cfg.collector.total_frames, initial=counters.frames, desc=f"REDQ {cfg.env.name}")
+    pbar = tqdm.tqdm(total=cfg.collector.total_frames, initial=counters.frames, desc=f"REDQ {task_name(cfg.env)}")
 
     for batch in collector:
         timer.mark("collect")

@@ -55,6 +55,7 @@ from torchrl_least.training import (
     seed_everything,
     set_num_threads,
     start_run,
+    task_name,
 )
 
 ALGORITHM = "sac"
@@ -163,7 +164,7 @@ def main(cfg: DictConfig) -> None:
         parts,
     )
     next_eval = next_multiple(counters.frames, cfg.logger.eval_every)
-    pbar = tqdm.tqdm(total=cfg.collector.total_frames, initial=counters.frames, desc=f"SAC {cfg.env.name}")
+    pbar = tqdm.tqdm(total=cfg.collector.total_frames, initial=counters.frames, desc=f"SAC {task_name(cfg.env)}")
 
     for batch in collector:
         timer.mark("collect")

@@ -37,7 +37,13 @@ from torchrl_least.training.checkpoint import (
     save_checkpoint,
     truncate_csv_scalars,
 )
-from torchrl_least.training.config import RunFinished, resolve_auto_resume, resolve_config, validate_config
+from torchrl_least.training.config import (
+    RunFinished,
+    resolve_auto_resume,
+    resolve_config,
+    task_name,
+    validate_config,
+)
 from torchrl_least.training.diagnostics import (
     STOP_STEPS_FILE,
     LeastRunFiles,
@@ -125,6 +131,7 @@ __all__ = [
     "prepare_run_dir",
     "resolve_auto_resume",
     "resolve_config",
+    "task_name",
     "save_checkpoint",
     "seed_everything",
     "snapshot_path",
