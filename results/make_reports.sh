@@ -7,8 +7,10 @@ cd "$(dirname "$0")/.."
 PY=.venv/bin/python
 report() { if [[ -d $1 ]]; then $PY -m torchrl_least.report "$1" --out "$1/report" | grep -v "figure"; fi; }
 report results/hopper_td3
-# HalfCheetah's report waits for its six runs (a report of runs cut mid-way compares unequal budgets).
-if [[ $(find results/halfcheetah_td3 -maxdepth 2 -name DONE 2>/dev/null | wc -l) -ge 6 ]]; then report results/halfcheetah_td3; fi
+# HalfCheetah's report waits until every run folder there is finished (a report of runs cut
+# mid-way compares unequal budgets); it covers the seeds finished so far.
+all_done() { local run; for run in "$1"/*_seed*/; do [[ -e $run/DONE ]] || return 1; done; }
+if all_done results/halfcheetah_td3; then report results/halfcheetah_td3; fi
 report results/pointmaze_medium
 report results/pointmaze_budget
 {
@@ -25,6 +27,6 @@ report results/pointmaze_budget
   $PY results/diagnose_stop_rule.py results/hopper_td3/seeds_0_1_2/{1,3,5}
 } > results/hopper_td3/stop_rule_diagnosis.md
 echo "[make_reports] wrote results/hopper_td3/stop_rule_diagnosis.md"
-if [[ $(find results/halfcheetah_td3 -maxdepth 2 -name DONE 2>/dev/null | wc -l) -ge 6 ]]; then
+if all_done results/halfcheetah_td3; then
   $PY results/diagnose_stop_rule.py results/halfcheetah_td3/least_seed* > results/halfcheetah_td3/stop_rule_diagnosis.md
 fi
