@@ -53,4 +53,6 @@ else
   find "$RUN" -mindepth 1 -maxdepth 1 ! -name checkpoints ! -name .lock -exec rm -rf {} +
   .venv/bin/python "$RECIPE" "${ARGS[@]}" "${COMMON[@]}" logger.log_dir="$RUN" hydra.run.dir="$RUN"
 fi
+# The saved config holds the run folder as an absolute path: keep it relative to the repository.
+sed -i "s|$PWD/||g" "$RUN/config.yaml"
 date -u +%FT%TZ > "$RUN/DONE"

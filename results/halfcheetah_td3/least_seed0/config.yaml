@@ -69,7 +69,7 @@ logger:
   project_name: torchrl_least
   group_name: null
   exp_name: td3_HalfCheetah-v5_least_seed0
-  log_dir: /work/main/results/halfcheetah_td3/least_seed0
+  log_dir: results/halfcheetah_td3/least_seed0
   log_every: 10
   eval_every: 20000
   eval_episodes: 5

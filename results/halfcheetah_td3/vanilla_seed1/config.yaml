@@ -71,7 +71,7 @@ logger:
   project_name: torchrl_least
   group_name: null
   exp_name: td3_HalfCheetah-v5_vanilla_seed1
-  log_dir: /work/snap/results/halfcheetah_td3/vanilla_seed1
+  log_dir: results/halfcheetah_td3/vanilla_seed1
   log_every: 10
   eval_every: 20000
   eval_episodes: 5

@@ -22,7 +22,7 @@ seed: 0
 device: cpu
 num_threads: 1
 preset: sota
-resume: /work/main/results/pointmaze_budget/small_vanilla_seed0/checkpoints/ckpt_0000200000.pt
+resume: results/pointmaze_budget/small_vanilla_seed0/checkpoints/ckpt_0000200000.pt
 env:
   name: pointmaze-small
   max_episode_steps: 50
@@ -70,7 +70,7 @@ logger:
   project_name: torchrl_least
   group_name: null
   exp_name: sac_pointmaze-small_vanilla_seed0
-  log_dir: /work/main/results/pointmaze_budget/small_vanilla_seed0
+  log_dir: results/pointmaze_budget/small_vanilla_seed0
   log_every: 2
   eval_every: 5000
   eval_episodes: 10
