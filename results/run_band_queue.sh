@@ -7,13 +7,23 @@
 # experiment's, unchanged by the rule), and the maze's once results/pointmaze_budget/budget.env exists.
 set -uo pipefail
 # The whole script is one block that bash parses before it runs anything, and the jobs run a copy of
-# run_band.sh: editing either file while a queue runs can no longer change what the queue does.
+# run_band.sh and of the committed code: editing either file, or the package, while a queue runs
+# can no longer change what the queue does (uncommitted changes are not run: commit them first).
 {
 cd "$(dirname "$0")/.."
-export LEAST_REPO=$PWD
+# The jobs run a frozen copy of the committed code (HEAD when the queue starts), with the results
+# folder and .venv linked in: a job that starts hours later runs the same code as the first, and
+# editing the working tree meanwhile cannot reach it (a job imports the package when it starts).
+SNAPSHOT=$(mktemp -d)
+git archive HEAD | tar -x -C "$SNAPSHOT"
+rm -rf "$SNAPSHOT/results"
+ln -s "$PWD/results" "$SNAPSHOT/results"
+ln -s "$PWD/.venv" "$SNAPSHOT/.venv"
+export LEAST_REPO=$SNAPSHOT PYTHONPATH=$SNAPSHOT
+echo "[queue] $(date -u +%T) code: $(git rev-parse --short HEAD)"
 RUNNER=$(mktemp)
 cp results/run_band.sh "$RUNNER"
-trap 'rm -f "$RUNNER"' EXIT
+trap 'rm -f "$RUNNER"; rm -rf "$SNAPSHOT"' EXIT
 JOBS=${JOBS:-2}
 QUEUE=${QUEUE:-"hopper least 0
 hopper least 1
