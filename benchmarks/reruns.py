@@ -8,6 +8,8 @@ histogram) and the final checkpoint's state (reflection sets, β, counters, netw
 
     MUJOCO_GL=egl .venv/bin/python benchmarks/reruns.py --task Hopper-v5 --frames 10000
     MUJOCO_GL=egl .venv/bin/python benchmarks/reruns.py --task pointmaze-small --frames 10000 --resume-at 5000
+    MUJOCO_GL=egl .venv/bin/python benchmarks/reruns.py --algorithm redq --num-envs 2 --log-every 3 \
+        --frames 4000 --resume-at 2000
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ def command(args, log_dir: Path, frames: int, resume: Path | None = None) -> lis
     return [
         *recipe, f"env.name={args.task}", f"seed={args.seed}", "num_threads=1", f"collector.total_frames={frames}",
         "collector.init_random_frames=1000", "collector.frames_per_batch=500", f"least.start_frames={args.frames // 4}",
-        "least.init_episodes=5", "logger.log_every=1", "logger.eval_every=2500", "logger.eval_episodes=2",
+        "least.init_episodes=5", f"logger.log_every={args.log_every}", f"collector.num_envs={args.num_envs}", "logger.eval_every=2500", "logger.eval_episodes=2",
         "logger.backend=csv", "checkpoint.every=2500", "checkpoint.save_buffer=true", f"logger.log_dir={log_dir}",
         f"hydra.run.dir={log_dir}/hydra", "resume=null",
     ]
@@ -74,6 +76,9 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=10_000)
     parser.add_argument("--seed", type=int, default=3)
     parser.add_argument("--resume-at", type=int, default=None, help="interrupt the second run at this checkpoint")
+    parser.add_argument("--num-envs", type=int, default=1, help="training envs (a SerialEnv when > 1)")
+    parser.add_argument("--log-every", type=int, default=1,
+                        help="batches per log window (> 1 puts a checkpoint inside a window)")
     args = parser.parse_args()
     print(f"[reruns] {platform.machine()} {platform.processor() or ''}, torch {torch.__version__}, "
           f"{args.algorithm} on {args.task}, {args.frames} frames, seed {args.seed}")
