@@ -115,7 +115,7 @@ def clip_omega(omega, omega_band=DEFAULT_OMEGA_BAND) -> np.ndarray:
         array([0.25, 0.5 , 0.75])
     """
     low, high = omega_band
-    return np.clip(np.asarray(omega), low, high)
+    return np.minimum(np.maximum(omega, low), high)  # np.clip's wrapper costs more than the two ufuncs
 
 
 def stop_threshold(q_center, omega=None, q_min=None, q_max=None, omega_band=None) -> np.ndarray:
@@ -142,8 +142,16 @@ def stop_threshold(q_center, omega=None, q_min=None, q_max=None, omega_band=None
     else:
         if omega_band is not None:
             omega = clip_omega(omega, omega_band)
-        # ω is floored like G so that ε/ω stays finite (ω = 0 only if every stored G was 0).
-        threshold = np.where(q_center >= 0, omega * q_center, q_center / np.maximum(omega, TINY_TD_ERROR))
+        # ω·ε where ε ≥ 0, then ε/ω where ε < 0 (NaN ε is neither, and stays NaN): a fix-up of
+        # the few negative entries costs fewer NumPy calls per step than a where over both.
+        threshold = np.asarray(np.multiply(omega, q_center))
+        negative = q_center < 0
+        if negative.any():
+            shape = threshold.shape
+            if negative.shape != shape or np.shape(omega) != shape:  # broadcast inputs (never in LEAST's step)
+                negative, q_center, omega = (np.broadcast_to(array, shape) for array in (negative, q_center, omega))
+            # ω is floored like G so that ε/ω stays finite (ω = 0 only if every stored G was 0).
+            threshold[negative] = q_center[negative] / np.maximum(omega[negative], TINY_TD_ERROR)
     if q_min is not None and q_max is not None:
         threshold = np.minimum(np.maximum(threshold, q_min), q_max)  # propagates NaN bounds
     return threshold

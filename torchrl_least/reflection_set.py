@@ -9,9 +9,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from torchrl_least.functional import column_summary, histogram_entropy
+from torchrl_least.functional import STATISTICS, column_summary, histogram_entropy
 
 __all__ = ["ReflectionSet", "ColumnStatistics"]
+
+#: Columns whose statistics are computed together when a step first asks for one of them.
+STATISTICS_BLOCK = 32
 
 
 class ColumnStatistics(NamedTuple):
@@ -36,6 +39,12 @@ class ReflectionSet(nn.Module):
     episodes pushed with it) at that step, so an episode cut early lowers, never raises,
     later thresholds. In ``B_G`` they stay NaN and the median ignores them. A step no
     stored episode has reached stays NaN in both and has no threshold.
+
+    The statistics of a column are computed once per change of the set, a block of
+    :data:`STATISTICS_BLOCK` columns at a time, and cached: the set only changes when an
+    episode is pushed or the active size moves, while the rule asks for a column at every
+    env step. Write to the set through :meth:`push`, :meth:`resize` and ``load_state_dict``
+    only (writing into :attr:`history` directly leaves stale statistics).
 
     The histories are torch buffers (``state_dict`` saves them) that always live on the
     CPU: they are small (``2 × max_episodes × L`` floats), and the per-step lookups run
@@ -95,6 +104,13 @@ class ReflectionSet(nn.Module):
         self.write_index = 0  # the slot the next episode goes into
         self.active_size = init_episodes
         self._active_rows: np.ndarray | slice | None = None
+        # statistic -> ((4, L) table of q_center, q_min, q_max, td_error_center; the valid blocks)
+        self._statistics_cache: dict[str, tuple[np.ndarray, set[int]]] = {}
+
+    def _changed(self) -> None:
+        """Forget what depends on the stored episodes or the active size."""
+        self._active_rows = None
+        self._statistics_cache.clear()
 
     def _apply(self, fn, recurse=True):
         # The histories stay on the CPU (see the class docstring).
@@ -102,6 +118,7 @@ class ReflectionSet(nn.Module):
             return self
         super()._apply(fn, recurse)
         self._history = self.history.numpy()
+        self._changed()
         return self
 
     # -- views ---------------------------------------------------------------------------
@@ -185,7 +202,7 @@ class ReflectionSet(nn.Module):
         self.episode_returns.numpy()[rows] = returns
         self.write_index = (self.write_index + num_new) % self.max_episodes
         self.num_stored = min(self.num_stored + num_new, self.max_episodes)
-        self._active_rows = None
+        self._changed()
 
     def resize(self, delta: int) -> int:
         """Grow (``delta > 0``) or shrink the active size, within ``[init_episodes, max_episodes]``.
@@ -195,16 +212,46 @@ class ReflectionSet(nn.Module):
         new_size = min(max(self.active_size + delta, self.init_episodes), self.max_episodes)
         if new_size != self.active_size:
             self.active_size = new_size
-            self._active_rows = None
+            self._changed()
         return new_size
 
     # -- statistics ------------------------------------------------------------------------
     def statistics(self, steps, statistic: str = "median") -> ColumnStatistics:
         """Center of ``B_Q`` and ``B_G`` and range of ``B_Q`` at each of ``steps`` (``(N,)`` ints)."""
-        # Columns first (max_episodes × N), then the active rows: never copies an L-wide slice.
-        columns = self._history[:, :, np.asarray(steps)][:, self._active_index()]
+        table = self.statistics_table(steps, statistic)
+        return ColumnStatistics(table[0], table[1], table[2], table[3])
+
+    def statistics_table(self, steps, statistic: str = "median") -> np.ndarray:
+        """:meth:`statistics` as one ``(4, N)`` array: rows q_center, q_min, q_max, td_error_center.
+
+        The per-step path of LEAST: a lookup in the cached table, whose missing blocks are
+        computed first (see the class docstring).
+        """
+        steps = np.asarray(steps)
+        cached = self._statistics_cache.get(statistic)
+        if cached is None:
+            if statistic not in STATISTICS:
+                raise ValueError(f"statistic must be one of {STATISTICS}, got {statistic!r}")
+            cached = self._statistics_cache[statistic] = (
+                np.full((4, self.max_episode_steps), math.nan, dtype=np.float32),
+                set(),
+            )
+        table, valid = cached
+        missing = {step // STATISTICS_BLOCK for step in steps.reshape(-1).tolist()} - valid
+        for block in missing:
+            self._compute_block(table, block, statistic)
+            valid.add(block)
+        return table[:, steps]
+
+    def _compute_block(self, table: np.ndarray, block: int, statistic: str) -> None:
+        # Always whole, aligned blocks: a column's statistics never depend on which step asked.
+        start = block * STATISTICS_BLOCK
+        stop = min(start + STATISTICS_BLOCK, self.max_episode_steps)
+        if start < 0 or start >= self.max_episode_steps:
+            raise IndexError(f"steps must lie in [0, {self.max_episode_steps}), got a step in block {block}")
+        columns = self._history[:, self._active_index(), start:stop]  # (2, K, width)
         center, col_min, col_max = column_summary(columns.swapaxes(0, 1), statistic)
-        return ColumnStatistics(center[0], col_min[0], col_max[0], center[1])
+        table[:, start:stop] = center[0], col_min[0], col_max[0], center[1]
 
     def entropy(self, bins: int = 32) -> float:
         """H(B_Q) of the active set: entropy of a ``bins``-bin histogram of its entries."""
@@ -229,7 +276,7 @@ class ReflectionSet(nn.Module):
         self.num_stored = int(state["num_stored"])
         self.write_index = int(state["write_index"])
         self.active_size = int(state["active_size"])
-        self._active_rows = None
+        self._changed()
 
 
 def _check_positive_int(name: str, value: Any) -> None:

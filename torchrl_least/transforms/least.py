@@ -458,9 +458,8 @@ class LEAST(Transform):
             # an unfinished episode the caller abandoned, so it is dropped.
             envs = _numpy(reset).reshape(num_envs)
         self._clear_episodes(envs)
-        nan = np.full(num_envs, math.nan, dtype=np.float32)
         no = np.zeros(num_envs, dtype=bool)
-        self._write_outputs(tensordict_reset, nan, nan, nan, no, no)
+        self._write_outputs(tensordict_reset, np.full((3, num_envs), math.nan, dtype=np.float32), no, no)
         return tensordict_reset
 
     def _clear_episodes(self, envs) -> None:
@@ -469,58 +468,65 @@ class LEAST(Transform):
         self._first_stop[envs] = -1
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        # The hot path of LEAST: a few dozen NumPy operations on num_envs numbers, written to
+        # dispatch as few of them as it can (benchmarks/least_overhead.py times it).
         num_envs = next_tensordict.batch_size.numel()
         if self.value_hook is not None:
             transition = tensordict.exclude("next")
             transition.set("next", next_tensordict)
-            transition = self.value_hook(transition)
-            q, td_error = transition[LEAST_KEYS.q], transition[LEAST_KEYS.td_error]
-        else:
-            try:
-                q, td_error = next_tensordict[LEAST_KEYS.q], next_tensordict[LEAST_KEYS.td_error]
-            except KeyError as err:
-                raise KeyError(
-                    f"LEAST has no value_hook, so it reads {LEAST_KEYS.q} and {LEAST_KEYS.td_error} "
-                    "from the step output, and they are missing: pass value_hook=LEASTValueHook(...) "
-                    "or add a transform that writes them before LEAST."
-                ) from err
+            least_td = self.value_hook(transition)[LEAST_KEYS.q[0]]
+        try:
+            if self.value_hook is None:
+                least_td = next_tensordict[LEAST_KEYS.q[0]]
+            q, td_error = least_td[LEAST_KEYS.q[1]], least_td[LEAST_KEYS.td_error[1]]
+        except KeyError as err:
+            raise KeyError(
+                f"LEAST has no value_hook, so it reads {LEAST_KEYS.q} and {LEAST_KEYS.td_error} "
+                "from the step output, and they are missing: pass value_hook=LEASTValueHook(...) "
+                "or add a transform that writes them before LEAST."
+            ) from err
         traces = self._traces
         if traces.shape[1] != num_envs:
             raise RuntimeError("LEAST saw a step before any reset: reset the env first.")
-        values = np.empty((2, num_envs), dtype=np.float32)
+        # rows: Q̂, G, τ (written below); one array, so the outputs are views of one tensor
+        values = np.empty((3, num_envs), dtype=np.float32)
         values[0] = _numpy(q).reshape(num_envs)
         values[1] = _numpy(td_error).reshape(num_envs)
-        if not np.isfinite(values).all():
+        finite = np.isfinite(values[:2])
+        values_finite = bool(finite.all())
+        if not values_finite:
             # A step whose Q̂ or G is not finite carries no information: both are dropped
             # (stored as NaN, ignored by the statistics), and a NaN Q̂ never cuts.
-            nonfinite = ~np.isfinite(values).all(0)
+            nonfinite = ~finite.all(0)
             self._count_nonfinite(int(nonfinite.sum()))
-            values[:, nonfinite] = math.nan
+            values[:2, nonfinite] = math.nan
         step = _numpy(next_tensordict[self.step_count_key]).reshape(num_envs) - 1
-        if step.max() >= self.max_episode_steps:
+        try:
+            traces[:, self._env_index, step] = values[:2]
+        except IndexError:
             raise ValueError(
                 f"an episode reached step {int(step.max()) + 1} but max_episode_steps="
                 f"{self.max_episode_steps}: set StepCounter(max_steps={self.max_episode_steps}) "
                 "or raise max_episode_steps."
-            )
-        traces[:, self._env_index, step] = values
-        reward = next_tensordict.get(self.reward_key, None)
-        if reward is None:  # no reward at this key: the returns are unknown
+            ) from None
+        try:
+            reward = next_tensordict[self.reward_key]
+        except KeyError:  # no reward at this key: the returns are unknown
             self._return_sums[:] = math.nan
         else:
-            self._return_sums += _numpy(reward).reshape(num_envs)
+            np.add(self._return_sums, _numpy(reward).reshape(num_envs), out=self._return_sums)
 
         if self._active_latch or self.active:
             if not self._active_latch and self._source is None:
                 # once active, always active (Module.__setattr__ is slow); a view follows its source
                 self._active_latch = True
-            threshold = self._threshold(step, values[0], values[1])
-            decision = stop_decision(values[0], threshold)
+            values[2] = self._threshold(step, values[0], values[1])
+            decision = values[0] < values[2]  # stop_decision: Q̂ is finite or NaN here, and NaN never cuts
             if decision.any():
                 first_stop = self._first_stop
                 first_stop[:] = np.where(decision & (first_stop < 0), step, first_stop)
         else:
-            threshold = np.full(num_envs, math.nan, dtype=np.float32)
+            values[2] = math.nan
             decision = np.zeros(num_envs, dtype=bool)
         stopped = np.zeros(num_envs, dtype=bool) if self.shadow else decision
 
@@ -530,16 +536,23 @@ class LEAST(Transform):
                 self._cut(next_tensordict, stopped, step)
             self._store_finished(finished, step, stopped)
 
-        self.counters.frames_seen += num_envs
+        counters = self.counters
+        counters.frames_seen += num_envs
         if (
             self.entropy_gamma is not None
             and self._source is None
-            and self.counters.frames_seen >= self.counters.next_entropy_frame
+            and counters.frames_seen >= counters.next_entropy_frame
         ):
             self._update_active_size()
-            self.counters.next_entropy_frame = (self.counters.frames_seen // self.entropy_every + 1) * self.entropy_every
+            counters.next_entropy_frame = (counters.frames_seen // self.entropy_every + 1) * self.entropy_every
 
-        self._write_outputs(next_tensordict, values[0], values[1], threshold, stopped, decision)
+        # With a hook, its fresh "least" entry (Q̂ and G in it) moves into the step output; Q̂
+        # and G are rewritten only where they changed (NaN for non-finite) or are not float32.
+        keep_values = values_finite and q.dtype == td_error.dtype == torch.float32 and q.shape == td_error.shape
+        self._write_outputs(
+            next_tensordict, values, stopped, decision, least_td,
+            attach=self.value_hook is not None, keep_values=keep_values and q.shape == (*next_tensordict.batch_size, 1),
+        )
         return next_tensordict
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -598,9 +611,9 @@ class LEAST(Transform):
 
     # -- internals -----------------------------------------------------------------------------
     def _threshold(self, step: np.ndarray, q: np.ndarray, td_error: np.ndarray) -> np.ndarray:
-        stats = self.reflection_set.statistics(step, self.statistic)
+        q_center, q_min, q_max, td_error_center = self.reflection_set.statistics_table(step, self.statistic)
         return rule_threshold(
-            stats.q_center, stats.q_min, stats.q_max, stats.td_error_center, td_error,
+            q_center, q_min, q_max, td_error_center, td_error,
             omega_scale=self.omega_scale, use_td_weight=self.use_td_weight, clip=self.clip,
             omega_band=self.omega_band,
         )
@@ -664,32 +677,45 @@ class LEAST(Transform):
     def _write_outputs(
         self,
         tensordict: TensorDictBase,
-        q: np.ndarray,
-        td_error: np.ndarray,
-        threshold: np.ndarray,
+        values: np.ndarray,
         stopped: np.ndarray,
         would_stop: np.ndarray,
+        least_td: TensorDictBase | None = None,
+        *,
+        attach: bool = False,
+        keep_values: bool = False,
     ) -> None:
-        shape = (*tensordict.batch_size, 1)
-        device = tensordict.device
+        """Write ``values`` (rows Q̂, G, τ), ``stopped``, β (and ``would_stop``) under ``"least"``.
+
+        ``least_td`` is the ``"least"`` entry to write into (what other modules wrote there
+        is kept): ``tensordict``'s own, or with ``attach`` one to set into it; ``None``
+        looks it up. ``keep_values``: ``least_td`` already holds Q̂ and G as they should be
+        written (float32, finite), so only τ and what follows are written.
+        """
+        batch_size = tensordict.batch_size
+        shape = (*batch_size, 1)
+        # Fresh tensors at every step: downstream code may write into the tensors it is given.
         outputs = {
-            LEAST_KEYS.q[1]: q,
-            LEAST_KEYS.td_error[1]: td_error,
-            LEAST_KEYS.threshold[1]: threshold,
-            LEAST_KEYS.stopped[1]: stopped,
-            # a fresh array per step: downstream code may write into the tensors it is given
-            LEAST_KEYS.stop_rate[1]: np.full(shape, self._stop_rate_value(), dtype=np.float32),
+            LEAST_KEYS.threshold[1]: torch.from_numpy(values[2].reshape(shape)),
+            LEAST_KEYS.stopped[1]: torch.from_numpy(stopped.reshape(shape)),
+            LEAST_KEYS.stop_rate[1]: torch.from_numpy(np.full(shape, self._stop_rate_value(), dtype=np.float32)),
         }
+        if not keep_values:
+            outputs[LEAST_KEYS.q[1]] = torch.from_numpy(values[0].reshape(shape))
+            outputs[LEAST_KEYS.td_error[1]] = torch.from_numpy(values[1].reshape(shape))
         if self.shadow:
-            outputs[LEAST_KEYS.would_stop[1]] = would_stop
-        outputs = {key: torch.from_numpy(np.array(value, copy=False).reshape(shape)) for key, value in outputs.items()}
+            outputs[LEAST_KEYS.would_stop[1]] = torch.from_numpy(would_stop.reshape(shape))
+        device = tensordict.device
         if device is not None and device.type != "cpu":
             outputs = {key: value.to(device) for key, value in outputs.items()}
-        least = tensordict.get(LEAST_KEYS.q[0], None)
-        if least is None:
-            tensordict.set(LEAST_KEYS.q[0], TensorDict(outputs, batch_size=tensordict.batch_size, device=device))
-        else:  # keep what other modules wrote under "least"
-            least.update(outputs)
+        if least_td is None:
+            least_td = tensordict.get(LEAST_KEYS.q[0], None)
+        if least_td is None:
+            tensordict.set(LEAST_KEYS.q[0], TensorDict(outputs, batch_size=batch_size, device=device))
+            return
+        least_td.update(outputs)
+        if attach:
+            tensordict.set(LEAST_KEYS.q[0], least_td)
 
     def __repr__(self) -> str:
         rs = self.reflection_set
