@@ -8,6 +8,14 @@ Measures, on this machine:
 3. one TD3 training step for scale: a HalfCheetah-v5 env step, the policy forward, and
    one gradient update (critic + actor + target update) at batch 256.
 
+4. what a late-start hook could save (issue 12, item 3) in a default 1M-frame TD3 run
+   (``start_frames`` 600k, ``max_episodes`` M = 300, L = 1000, one env): the hook's cost per
+   call times the frames before ``start_frames − (M + 1) · L``, the earliest start whose output
+   can still reach the sets by the issue's count. Under DESIGN §3's fill rule no start is
+   exact (a fill is a column minimum over the stored rows, fills included, so it can carry a
+   value pushed any number of episodes earlier); filling from real values only would bound it
+   at ``(2M + 1) · L`` frames, which is past the start of such a run.
+
 Run: ``python benchmarks/least_overhead.py [--repeats N]``.
 """
 
@@ -187,6 +195,14 @@ def main():
     hook_batch1 = rows[2][1]
     print(f"LEAST with hook at batch 1 = {hook_batch1:.0f} µs = {100 * hook_batch1 / train_step:.1f}% of one TD3 "
           f"training step ({train_step:.0f} µs: env step + policy + one update)")
+    total, start, max_episodes, steps = 1_000_000, 600_000, 300, 1000
+    hook_only = hook_batch1 - rows[0][1]
+    for label, span in (("(M + 1)·L, the issue's count", (max_episodes + 1) * steps),
+                        ("(2M + 1)·L, fills from real values only", (2 * max_episodes + 1) * steps)):
+        skippable = max(start - span, 0)
+        print(f"late-start hook, {label}: {skippable:,} of {total:,} frames without the hook = "
+              f"{skippable * hook_only / 1e6:.0f} s of a {total * (train_step + hook_batch1) / 1e6 / 3600:.1f} h "
+              f"TD3+LEAST run ({100 * skippable * hook_only / (total * (train_step + hook_batch1)):.1f} %)")
 
 
 if __name__ == "__main__":

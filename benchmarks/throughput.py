@@ -67,6 +67,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="torch threads per run (all runs); default: torch's own (one per core)")
     parser.add_argument("--no-sb3", action="store_true", help="skip Stable-Baselines3 (ours only)")
     parser.add_argument("--with-redq", action="store_true", help="also our REDQ recipe, LEAST off")
+    parser.add_argument("--with-bf16", action="store_true",
+                        help="also our recipes with optim.precision=bf16 (LEAST off), beside fp32")
     parser.add_argument("--multirun", action="store_true",
                         help="compare 2 runs × 1 thread side by side with 1 run × all threads")
     parser.add_argument("--setup", action="store_true", help="only build the SB3 virtualenv")
@@ -127,7 +129,7 @@ class _Popen(subprocess.Popen):
 
 
 def recipe_command(algorithm: str, least: bool, args: argparse.Namespace, log_dir: Path, seed: int = 0,
-                   threads: int | None = None) -> list[str]:
+                   threads: int | None = None, precision: str = "fp32") -> list[str]:
     overrides = [
         f"env.name={args.env}",
         f"seed={seed}",
@@ -137,6 +139,7 @@ def recipe_command(algorithm: str, least: bool, args: argparse.Namespace, log_di
         f"collector.num_envs={getattr(args, 'num_envs', 1)}",
         "optim.utd_ratio=1.0",
         "optim.batch_size=256",
+        f"optim.precision={precision}",
         f"least.enabled={str(least).lower()}",
         f"least.start_frames={args.warmup_frames}",
         f"least.init_episodes={max(1, args.warmup_frames // EPISODE_LENGTH)}",
@@ -160,10 +163,11 @@ def _recipe_fps(log_dir: Path, name: str) -> float:
         return float(list(csv.reader(file))[-1][1])
 
 
-def run_recipe(algorithm: str, least: bool, args: argparse.Namespace, workdir: Path) -> Run:
-    log_dir = workdir / f"{algorithm}_{'on' if least else 'off'}_{time.monotonic_ns()}"
-    name = f"{algorithm} (LEAST {'on' if least else 'off'})"
-    proc = _spawn(recipe_command(algorithm, least, args, log_dir, threads=args.threads), workdir, args.threads)
+def run_recipe(algorithm: str, least: bool, args: argparse.Namespace, workdir: Path, precision: str = "fp32") -> Run:
+    log_dir = workdir / f"{algorithm}_{'on' if least else 'off'}_{precision}_{time.monotonic_ns()}"
+    name = f"{algorithm} (LEAST {'on' if least else 'off'}, {precision})"
+    command = recipe_command(algorithm, least, args, log_dir, threads=args.threads, precision=precision)
+    proc = _spawn(command, workdir, args.threads)
     _, peak = _wait(proc, name)
     return Run(_recipe_fps(log_dir, name), peak)
 
@@ -184,22 +188,26 @@ def machine() -> str:
 
 
 def table(args: argparse.Namespace) -> None:
-    configs = []
+    configs = []  # (who, algorithm, LEAST on, precision)
     for algorithm in args.algorithms:
-        configs += [("ours", algorithm, False), ("ours", algorithm, True)]
+        configs += [("ours", algorithm, False, "fp32"), ("ours", algorithm, True, "fp32")]
+        if args.with_bf16:
+            configs.append(("ours", algorithm, False, "bf16"))
         if not args.no_sb3:
-            configs.append(("sb3", algorithm, False))
+            configs.append(("sb3", algorithm, False, "fp32"))
     if args.with_redq:
-        configs.append(("ours", "redq", False))
+        configs.append(("ours", "redq", False, "fp32"))
     results: dict[tuple, list[Run]] = {}
     with tempfile.TemporaryDirectory(prefix="throughput_") as tmp:
         for repeat in range(args.repeats):
             # reverse the order every other repeat: a drift in machine load then hits all alike
             for config in configs if repeat % 2 == 0 else configs[::-1]:
-                who, algorithm, least = config
-                run = run_sb3(algorithm, args, Path(tmp)) if who == "sb3" else run_recipe(algorithm, least, args, Path(tmp))
+                who, algorithm, least, precision = config
+                run = (run_sb3(algorithm, args, Path(tmp)) if who == "sb3"
+                       else run_recipe(algorithm, least, args, Path(tmp), precision))
                 results.setdefault(config, []).append(run)
-                label = f"SB3 {algorithm}" if who == "sb3" else f"ours {algorithm} LEAST {'on' if least else 'off'}"
+                label = f"SB3 {algorithm}" if who == "sb3" else (
+                    f"ours {algorithm} LEAST {'on' if least else 'off'}" + (" bf16" if precision == "bf16" else ""))
                 print(f"  repeat {repeat + 1}/{args.repeats} {label:22s} {run.fps:7.1f} frames/s  "
                       f"peak RSS {run.peak_rss_mib:6.0f} MiB", flush=True)
 
@@ -207,21 +215,20 @@ def table(args: argparse.Namespace) -> None:
     envs = "one env" if args.num_envs == 1 else f"{args.num_envs} envs (ours), one (SB3)"
     print(f"\n{machine()}; {args.env}, UTD 1, batch 256, 256-256, {envs}, {args.warmup_frames} warm-up + "
           f"{args.train_frames} training frames per run, threads: {threads}, median of {args.repeats}\n")
-    print("| run | frames/s (median) | × fastest peer | LEAST on / off | peak RSS (MiB) | runs |")
-    print("|---|---|---|---|---|---|")
+    print("| run | frames/s (median) | × fastest peer | LEAST on / off | bf16 / fp32 | peak RSS (MiB) | runs |")
+    print("|---|---|---|---|---|---|---|")
     for config, runs in results.items():
-        who, algorithm, least = config
+        who, algorithm, least, precision = config
         fps = statistics.median(run.fps for run in runs)
-        peer = results.get(("sb3", algorithm, False))
+        peer = results.get(("sb3", algorithm, False, "fp32"))
         peer_ratio = f"{fps / statistics.median(r.fps for r in peer):.2f}" if peer and who == "ours" else ""
-        on_off = ""
-        if who == "ours" and least:
-            off = statistics.median(r.fps for r in results[("ours", algorithm, False)])
-            on_off = f"{fps / off:.3f}"
+        off = statistics.median(r.fps for r in results.get(("ours", algorithm, False, "fp32"), runs))
+        on_off = f"{fps / off:.3f}" if who == "ours" and least else ""
+        bf16_ratio = f"{fps / off:.3f}" if precision == "bf16" else ""
         label = f"SB3 {algorithm.upper()}" if who == "sb3" else (
-            f"ours {algorithm.upper()}" + (" + LEAST" if least else ""))
+            f"ours {algorithm.upper()}" + (" + LEAST" if least else "") + (" bf16" if precision == "bf16" else ""))
         rss = max(run.peak_rss_mib for run in runs)
-        print(f"| {label} | {fps:.1f} | {peer_ratio} | {on_off} | {rss:.0f} | "
+        print(f"| {label} | {fps:.1f} | {peer_ratio} | {on_off} | {bf16_ratio} | {rss:.0f} | "
               f"{' '.join(f'{r.fps:.1f}' for r in runs)} |")
 
 

@@ -171,3 +171,51 @@ def test_bad_fused_loss_setting_is_named():
         _cfg("td3", "optim.fused_loss=sometimes")
     with pytest.raises(ValueError, match="num_threads"):
         _cfg("td3", "num_threads=0")
+
+
+needs_bf16 = pytest.mark.skipif(
+    __import__("torchrl_least.training", fromlist=["bf16_unsupported"]).bf16_unsupported("cpu") is not None,
+    reason="this CPU has no native bf16",
+)
+
+
+@needs_bf16
+@pytest.mark.parametrize("fused_loss", ["auto", "false"])
+@pytest.mark.parametrize("algorithm", ["td3", "sac", "redq"])
+def test_bf16_updates_train_with_fp32_weights_and_losses(algorithm, fused_loss):
+    """optim.precision=bf16: finite fp32 losses near the fp32 ones, fp32 weights that move."""
+    from torchrl_least.training import Bf16Loss
+
+    torch.manual_seed(0)
+    cfg32 = _cfg(algorithm, f"optim.fused_loss={fused_loss}")
+    cfg16 = _cfg(algorithm, f"optim.fused_loss={fused_loss}", "optim.precision=bf16")
+    recipe, module32, target32 = _build(algorithm, cfg32)
+    module16 = copy.deepcopy(module32)
+    initial_state = copy.deepcopy(module32.state_dict())
+    target16 = type(target32)(module16, eps=target32.eps)
+    loss16 = make_fused_loss(cfg16, module16)
+    assert isinstance(loss16, Bf16Loss) and not isinstance(make_fused_loss(cfg32, module32), Bf16Loss)
+    batches = _batches()
+    losses32 = _train(algorithm, recipe, make_fused_loss(cfg32, module32), module32, target32,
+                      _optimizers(algorithm, module32, cfg32), batches)
+    losses16 = _train(algorithm, recipe, loss16, module16, target16, _optimizers(algorithm, module16, cfg16), batches)
+    for full, half in zip(losses32, losses16):
+        for key in full.keys():
+            assert half[key].dtype == torch.float32 and torch.isfinite(half[key]).all(), key
+            # bf16 keeps ~3 significant digits: near, not equal
+            torch.testing.assert_close(half[key], full[key], rtol=0.1, atol=0.05, msg=key)
+    for key, value in module16.state_dict().items():
+        if value.is_floating_point():
+            assert value.dtype == torch.float32, key
+        if key.startswith(("qvalue_network_params", "actor_network_params")) and key.endswith(("weight", "bias")):
+            assert not torch.equal(value, initial_state[key]), key
+
+
+def test_bf16_is_refused_where_the_device_has_none(monkeypatch):
+    for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported"):
+        monkeypatch.setattr(torch.cpu, name, lambda: False, raising=False)
+    with pytest.raises(ValueError, match=r"optim.precision=bf16 is refused on device='cpu'.*AVX512-BF16 nor AMX"):
+        _cfg("td3", "optim.precision=bf16")
+    with pytest.raises(ValueError, match="optim.precision must be one of"):
+        _cfg("sac", "optim.precision=fp16")
+    assert _cfg("sac").optim.precision == "fp32"

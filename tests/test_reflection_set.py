@@ -108,3 +108,55 @@ def test_push_checks_shapes():
     rs = ReflectionSet(max_episodes=2, max_episode_steps=3, init_episodes=1)
     with pytest.raises(ValueError, match="q_traces"):
         rs.push(torch.zeros(1, 4), torch.zeros(1, 4), torch.tensor([4]))
+
+
+@pytest.mark.parametrize("statistic", ["median", "mean"])
+def test_cached_statistics_follow_every_change_of_the_set(statistic):
+    """The per-block cache never serves statistics of a set that has since changed."""
+    from torchrl_least.functional import column_summary
+    from torchrl_least.reflection_set import STATISTICS_BLOCK
+
+    steps_per_episode = 2 * STATISTICS_BLOCK + 5  # three blocks, the last one partial
+    rs = ReflectionSet(max_episodes=6, max_episode_steps=steps_per_episode, init_episodes=3, resize_step=2)
+    rng = np.random.default_rng(0)
+    all_steps = np.arange(steps_per_episode)
+
+    def from_scratch():
+        columns = rs.history.numpy()[:, rs.active_rows()]  # (2, K, L), newest first
+        center, low, high = column_summary(columns.swapaxes(0, 1), statistic)
+        return np.stack([center[0], low[0], high[0], center[1]])
+
+    def check(steps):
+        expected = from_scratch()[:, steps]
+        np.testing.assert_allclose(rs.statistics_table(steps, statistic), expected, rtol=1e-6, equal_nan=True)
+
+    def push(length):
+        q = rng.normal(size=(1, steps_per_episode)).astype(np.float32)
+        rs.push(q, np.abs(q) + 0.1, np.array([length]))
+
+    push(steps_per_episode)
+    check(np.array([0, 40]))  # caches two blocks
+    for length in (10, steps_per_episode, 3, 50, steps_per_episode, 1, 60):  # wraps the ring
+        push(length)
+        check(np.array([0, 40, 66]))
+        check(all_steps)
+    assert rs.resize(2) == 5
+    check(all_steps)
+    assert rs.resize(-2) == 3
+    check(np.array([1]))
+    restored = ReflectionSet(max_episodes=6, max_episode_steps=steps_per_episode, init_episodes=3, resize_step=2)
+    restored.statistics_table(all_steps, statistic)  # caches the empty set's NaN statistics
+    restored.load_state_dict(rs.state_dict())
+    np.testing.assert_array_equal(restored.statistics_table(all_steps, statistic),
+                                  rs.statistics_table(all_steps, statistic))
+
+
+def test_statistics_reject_steps_outside_the_episode():
+    rs = ReflectionSet(max_episodes=2, max_episode_steps=4, init_episodes=1)
+    push_one(rs, [1.0, 2.0, 3.0, 4.0])
+    with pytest.raises(IndexError, match=r"\[0, 4\)"):
+        rs.statistics(np.array([4]))
+    with pytest.raises(IndexError, match=r"\[0, 4\)"):
+        rs.statistics(np.array([-1]))
+    with pytest.raises(ValueError, match="statistic must be one of"):
+        rs.statistics(np.array([0]), statistic="mode")

@@ -241,7 +241,10 @@ class ReflectionSet(nn.Module):
         for block in missing:
             self._compute_block(table, block, statistic)
             valid.add(block)
-        return table[:, steps]
+        try:
+            return table[:, steps]
+        except IndexError:
+            raise IndexError(f"steps must lie in [0, {self.max_episode_steps}), got {steps}") from None
 
     def _compute_block(self, table: np.ndarray, block: int, statistic: str) -> None:
         # Always whole, aligned blocks: a column's statistics never depend on which step asked.
@@ -249,6 +252,9 @@ class ReflectionSet(nn.Module):
         stop = min(start + STATISTICS_BLOCK, self.max_episode_steps)
         if start < 0 or start >= self.max_episode_steps:
             raise IndexError(f"steps must lie in [0, {self.max_episode_steps}), got a step in block {block}")
+        if self.num_active == 0:  # nothing stored: no statistics (the table holds NaN)
+            table[:, start:stop] = math.nan
+            return
         columns = self._history[:, self._active_index(), start:stop]  # (2, K, width)
         center, col_min, col_max = column_summary(columns.swapaxes(0, 1), statistic)
         table[:, start:stop] = center[0], col_min[0], col_max[0], center[1]

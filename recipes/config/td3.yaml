@@ -41,6 +41,7 @@ optim:
   loss_function: l2              # critic loss: l2, l1 or smooth_l1
   fused_loss: auto               # auto: the same losses with fused critic / actor forwards when the networks allow (false: TorchRL's loss module; true: fail if not fusable)
   fused_adam: true               # PyTorch's fused Adam kernel (same update rule, one pass over the parameters)
+  precision: fp32                # bf16: autocast the update's network matmuls to bf16 (fp32 weights, optimiser and losses); opt-in, see benchmarks/README.md
   lr: 3.0e-4                     # learning rate of actor and critic unless set below
   actor_lr: null                 # null: optim.lr
   critic_lr: null                # null: optim.lr

@@ -128,6 +128,8 @@ def _chain_forward(network: nn.Module, prefix: tuple[str, ...], in_keys: list):
                 )
             else:
                 x = step(x)
+        if x.dtype != dtype:  # under bf16 autocast: the matmuls ran in bf16, what follows is fp32
+            x = x.to(dtype)
         return x.reshape(num_nets, *batch_shape, x.shape[-1])
 
     return forward

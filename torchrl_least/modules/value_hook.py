@@ -183,9 +183,11 @@ class LEASTValueHook(TensorDictModuleBase):
                         next_td = self._actor(next_td)
         next_value = self._reduce(self._critic_values(next_td, self._target_critic_params))
         reward = transition["next", self.reward_key].reshape(q.shape)
-        not_terminated = (~transition["next", self.terminated_key]).reshape(q.shape)
-        target = reward + self.gamma * not_terminated * next_value
-        td_error = (target - q).abs()
+        terminated = transition["next", self.terminated_key].reshape(q.shape)
+        # G = |r + γ (1 − terminated) V̄ − Q̂|, in place on the fresh V̄ (fewer kernels at batch 1);
+        # γ stays a tensor when the estimator holds one (no host sync per step)
+        gamma = self._gamma() if callable(self._gamma) else self._gamma
+        td_error = next_value.mul_(gamma).masked_fill_(terminated, 0.0).add_(reward).sub_(q).abs_()
         out_device = tensordict.device
         tensordict.set(LEAST_KEYS.q, q.unsqueeze(-1).to(out_device))
         tensordict.set(LEAST_KEYS.td_error, td_error.unsqueeze(-1).to(out_device))

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDictBase
 from tensordict.nn import InteractionType, NormalParamExtractor, TensorDictModule
 from torch import nn
 from torchrl.collectors import Collector
@@ -50,6 +51,8 @@ __all__ = [
     "close_logger",
     "env_seed",
     "make_adam",
+    "Bf16Loss",
+    "bf16_unsupported",
     "make_fused_loss",
     "make_base_env",
     "make_collector",
@@ -285,16 +288,74 @@ def make_fused_loss(cfg: DictConfig, loss_module: LossModule):
     from torchrl_least.training.fused_losses import fusable, fuse_loss
 
     mode = cfg.optim.get("fused_loss", False)
-    if mode is False:
-        return loss_module
-    reason = fusable(loss_module)
-    if reason is None:
-        log.info("update step: fused %s", type(loss_module).__name__)
-        return fuse_loss(loss_module)
-    if mode is True:
-        raise ValueError(f"optim.fused_loss=true, but {type(loss_module).__name__} cannot be fused: {reason}")
-    log.info("update step: TorchRL's %s (not fused: %s)", type(loss_module).__name__, reason)
-    return loss_module
+    loss = loss_module
+    if mode is not False:
+        reason = fusable(loss_module)
+        if reason is None:
+            log.info("update step: fused %s", type(loss_module).__name__)
+            loss = fuse_loss(loss_module)
+        elif mode is True:
+            raise ValueError(f"optim.fused_loss=true, but {type(loss_module).__name__} cannot be fused: {reason}")
+        else:
+            log.info("update step: TorchRL's %s (not fused: %s)", type(loss_module).__name__, reason)
+    if cfg.optim.get("precision", "fp32") == "bf16":
+        log.info("update step: bf16 autocast for the networks' matmuls (fp32 weights, optimiser and losses)")
+        loss = Bf16Loss(loss, torch.device(cfg.device).type)
+    return loss
+
+
+def bf16_unsupported(device: torch.device | str) -> str | None:
+    """Why ``device`` cannot run ``optim.precision=bf16`` fast, or ``None`` when it can.
+
+    A CPU without AVX512-BF16 or AMX would emulate every bf16 matmul, slower than fp32.
+    """
+    device = torch.device(device)
+    if device.type == "cuda":
+        return None if torch.cuda.is_available() and torch.cuda.is_bf16_supported() else "this GPU has no bf16 support"
+    if device.type == "cpu":
+        # private helpers, but the only ones torch has; an older torch without them is refused
+        native = [getattr(torch.cpu, name, lambda: False)() for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")]
+        return None if any(native) else "this CPU has neither AVX512-BF16 nor AMX, so bf16 matmuls would be emulated"
+    return f"bf16 autocast is only supported here on cpu and cuda, not {device.type}"
+
+
+class Bf16Loss:
+    """A view of a loss module whose calls run under bf16 autocast, returning fp32 losses.
+
+    The networks' matmuls run in bf16 (``torch.autocast``); the weights, the optimiser state and
+    every returned tensor stay fp32, so the optimiser and the logged losses see fp32 values. The
+    fused forwards cast each network's output back to fp32 (:mod:`torchrl_least.modules._fused`),
+    so with ``optim.fused_loss`` the loss arithmetic itself is fp32 too.
+    """
+
+    def __init__(self, loss, device_type: str) -> None:
+        self.loss = loss
+        self.device_type = device_type
+
+    def _run(self, method, *args, **kwargs):
+        with torch.autocast(self.device_type, dtype=torch.bfloat16):
+            out = method(*args, **kwargs)
+        return _to_fp32(out)
+
+    def __call__(self, *args, **kwargs):
+        return self._run(self.loss, *args, **kwargs)
+
+    def __getattr__(self, name: str):
+        attr = getattr(self.loss, name)
+        if name.startswith("_") or not callable(attr) or isinstance(attr, torch.nn.Module):
+            return attr
+        return functools.partial(self._run, attr)
+
+
+def _to_fp32(out):
+    if isinstance(out, torch.Tensor):
+        return out.float() if out.dtype in (torch.bfloat16, torch.float16) else out
+    if isinstance(out, TensorDictBase):
+        return out.apply(_to_fp32)
+    if isinstance(out, tuple):
+        items = [_to_fp32(item) for item in out]
+        return type(out)(*items) if hasattr(out, "_fields") else tuple(items)
+    return out
 
 
 # -- LEAST --------------------------------------------------------------------------------------

@@ -371,6 +371,12 @@ def validate_config(cfg: DictConfig, algorithm: str) -> None:
         _choice(cfg, "optim.fused_loss", ("auto", True, False))
     if "fused_adam" in cfg.optim:
         _choice(cfg, "optim.fused_adam", (True, False))
+    if "precision" in cfg.optim and _choice(cfg, "optim.precision", ("fp32", "bf16")) == "bf16":
+        from torchrl_least.training.builders import bf16_unsupported
+
+        reason = bf16_unsupported(device)
+        if reason is not None:
+            raise ValueError(f"optim.precision=bf16 is refused on device={cfg.device!r}: {reason}")
     if cfg.get("num_threads") is not None:
         _int(cfg, "num_threads", 1)
     if algorithm == "td3":
