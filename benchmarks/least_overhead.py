@@ -71,26 +71,19 @@ def step_inputs(num_envs, step, with_values):
 
 
 def time_least_steps(least, num_envs, max_steps, repeats, with_values):
-    """Median µs per env step over ``repeats`` runs of ``max_steps - 1`` steps."""
+    """Median µs per env step over ``repeats`` runs of ``max_steps - 1`` steps.
+
+    Each step gets a fresh shallow copy of its step output, made before the clock starts: the
+    timing is ``LEAST._step`` alone.
+    """
     inputs = [step_inputs(num_envs, i, with_values) for i in range(max_steps - 1)]
     per_step = []
     for _ in range(repeats):
         least.episode_traces.fill_(math.nan)
+        steps = [(root, nxt.clone(False)) for root, nxt in inputs]
         start = time.perf_counter()
-        for root, nxt in inputs:
-            least._step(root, nxt.clone(False))
-        per_step.append((time.perf_counter() - start) / len(inputs) * 1e6)
-    return statistics.median(per_step)
-
-
-def time_clone_only(num_envs, max_steps, repeats):
-    """The shallow clone the timing loop adds per step, to subtract it."""
-    inputs = [step_inputs(num_envs, i, True) for i in range(max_steps - 1)]
-    per_step = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        for _, nxt in inputs:
-            nxt.clone(False)
+        for root, nxt in steps:
+            least._step(root, nxt)
         per_step.append((time.perf_counter() - start) / len(inputs) * 1e6)
     return statistics.median(per_step)
 
@@ -174,16 +167,13 @@ def main():
     for num_envs in (1, 8):
         least = filled_transform(None, num_envs, args.max_episodes, args.max_steps)
         total = time_least_steps(least, num_envs, args.max_steps, args.repeats, with_values=True)
-        clone = time_clone_only(num_envs, args.max_steps, args.repeats)
-        rows.append((f"decision + bookkeeping (no hook), batch {num_envs}", total - clone, (total - clone) / num_envs))
+        rows.append((f"decision + bookkeeping (no hook), batch {num_envs}", total, total / num_envs))
     actor, loss = make_td3()
     hook = LEASTValueHook.from_loss(loss)
     for num_envs in (1, 8):
         least = filled_transform(hook, num_envs, args.max_episodes, args.max_steps)
         total = time_least_steps(least, num_envs, args.max_steps, args.repeats, with_values=False)
-        clone = time_clone_only(num_envs, args.max_steps, args.repeats)
-        rows.append((f"whole transform + LEASTValueHook (TD3 256-256), batch {num_envs}", total - clone,
-                     (total - clone) / num_envs))
+        rows.append((f"whole transform + LEASTValueHook (TD3 256-256), batch {num_envs}", total, total / num_envs))
     env_us, policy_us, update_us = time_td3_training_step(args.repeats)
     print(f"{'what':<62} {'µs per call':>12} {'µs per env step':>16}")
     for name, per_call, per_env in rows:

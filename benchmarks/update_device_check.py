@@ -37,14 +37,30 @@ def _recipe(algorithm: str):
     return module
 
 
-def time_updates(algorithm: str, device: str, updates: int, repeats: int, batch_size: int = 256) -> dict[str, float]:
-    """Median ms per update through TorchRL's loss (``"TorchRL"``) and through its fused view (``"fused"``)."""
+VARIANTS = ("TorchRL", "fused", "fused+compile", "fused bf16")
+
+
+def time_updates(algorithm: str, device: str, updates: int, repeats: int, batch_size: int = 256,
+                 variants: tuple[str, ...] = ("TorchRL", "fused")) -> dict[str, float]:
+    """Median ms per update for each of ``variants``.
+
+    ``"TorchRL"``: TorchRL's loss; ``"fused"``: its fused view (the recipes' default);
+    ``"fused+compile"``: the fused update step under ``torch.compile`` (default mode; the
+    warm-up updates pay the compilation); ``"fused bf16"``: the fused view with
+    ``optim.precision=bf16`` (:class:`~torchrl_least.training.Bf16Loss`).
+    """
     import hydra
     from tensordict import TensorDict
     from torchrl.data import Bounded
     from torchrl.objectives import group_optimizers
 
-    from torchrl_least.training import make_adam, make_critic, make_tanh_normal_actor, resolve_config
+    from torchrl_least.training import (
+        Bf16Loss,
+        make_adam,
+        make_critic,
+        make_tanh_normal_actor,
+        resolve_config,
+    )
     from torchrl_least.training.fused_losses import fuse_loss
 
     recipe = _recipe(algorithm)
@@ -62,19 +78,23 @@ def time_updates(algorithm: str, device: str, updates: int, repeats: int, batch_
                  "terminated": torch.zeros(batch_size, 1, dtype=torch.bool)},
     }, [batch_size]).to(dev)
     results = {}
-    for name in ("TorchRL", "fused"):
+    for name in variants:
         if algorithm == "td3":
             actor = recipe.make_td3_actor(cfg, obs_dim, spec, dev)
         else:
             actor = make_tanh_normal_actor(cfg, obs_dim, spec, dev)
         loss_module, target_updater = recipe.make_loss_module(cfg, actor, make_critic(cfg, obs_dim, action_dim, dev), spec)
-        loss = fuse_loss(loss_module) if name == "fused" else loss_module
+        loss = loss_module if name == "TorchRL" else fuse_loss(loss_module)
+        if name == "fused bf16":
+            loss = Bf16Loss(loss, dev.type)
         if algorithm == "td3":
             step = recipe.make_update(
                 loss, make_adam(loss_module.qvalue_network_params, cfg.optim.lr, cfg),
                 make_adam(loss_module.actor_network_params, cfg.optim.lr, cfg), target_updater,
             )
             counter = itertools.count(1)  # the recipe's update counter: actor on every second update
+            if name == "fused+compile":
+                step = torch.compile(step)
 
             def update(sampled, step=step, counter=counter):
                 return step(sampled, next(counter) % cfg.optim.policy_update_delay == 0)
@@ -85,8 +105,14 @@ def time_updates(algorithm: str, device: str, updates: int, repeats: int, batch_
                 torch.optim.Adam([loss_module.log_alpha], lr=cfg.optim.alpha_lr),
             )
             update = recipe.make_update(loss, optimizer, target_updater)
+            if name == "fused+compile":
+                update = torch.compile(update)
+        warmup_start = time.perf_counter()
         for _ in range(10):
             update(batch)
+        if name == "fused+compile":
+            print(f"  {name}: 10 warm-up updates (compilation included) took {time.perf_counter() - warmup_start:.1f} s",
+                  flush=True)
         blocks = []
         for _ in range(repeats):
             if dev.type == "cuda":
@@ -108,13 +134,16 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5, help="timed blocks (median)")
     parser.add_argument("--update-only", action="store_true", help="skip the end-to-end recipe run")
     parser.add_argument("--train-frames", type=int, default=3000)
+    parser.add_argument("--variants", nargs="+", default=["TorchRL", "fused"], choices=VARIANTS,
+                        help="update paths to time (quote the ones with spaces)")
     args = parser.parse_args()
     if args.updates < 1 or args.repeats < 1:
         parser.error("--updates and --repeats must be >= 1")
     name = torch.cuda.get_device_name(args.device) if args.device.startswith("cuda") else "CPU"
     print(f"device {args.device} ({name}), torch {torch.__version__}, threads {torch.get_num_threads()}")
-    for label, ms in time_updates(args.algorithm, args.device, args.updates, args.repeats).items():
-        print(f"{args.algorithm.upper()} update at batch 256, {label:7s}: {ms:7.2f} ms  ({1e3 / ms:6.0f} updates/s)")
+    timings = time_updates(args.algorithm, args.device, args.updates, args.repeats, variants=tuple(args.variants))
+    for label, ms in timings.items():
+        print(f"{args.algorithm.upper()} update at batch 256, {label:13s}: {ms:7.2f} ms  ({1e3 / ms:6.0f} updates/s)")
     if args.update_only:
         return
     import tempfile

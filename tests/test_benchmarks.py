@@ -44,6 +44,9 @@ def test_throughput_rejects_bad_arguments():
 
 @pytest.mark.parametrize("algorithm", ["td3", "sac", "redq"])
 def test_update_device_check_times_both_paths_on_cpu(algorithm):
-    results = update_device_check.time_updates(algorithm, "cpu", updates=2, repeats=1, batch_size=32)
-    assert set(results) == {"TorchRL", "fused"}
+    from torchrl_least.training import bf16_unsupported
+
+    variants = ("TorchRL", "fused") + (("fused bf16",) if bf16_unsupported("cpu") is None else ())
+    results = update_device_check.time_updates(algorithm, "cpu", updates=2, repeats=1, batch_size=32, variants=variants)
+    assert set(results) == set(variants)
     assert all(ms > 0 for ms in results.values())
