@@ -84,6 +84,9 @@ def train(args: argparse.Namespace) -> None:
             log.close()
             if proc.returncode:
                 raise RuntimeError(f"{run_dir.name} failed (exit {proc.returncode}): see {run_dir / 'train.log'}")
+            config = run_dir / "config.yaml"  # the recipe saves the run folder as an absolute path
+            if config.exists():
+                config.write_text(config.read_text().replace(f"{ROOT}/", ""))
             (run_dir / "DONE").write_text(time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()) + "\n")
             print(f"[bf16] {time.strftime('%H:%M:%S')} done {run_dir.name}", flush=True)
 

@@ -1,0 +1,13 @@
+- env.name=Hopper-v5
+- seed=2
+- optim.precision=fp32
+- least.enabled=false
+- collector.total_frames=100000
+- logger.eval_every=10000
+- logger.eval_episodes=5
+- logger.backend=csv
+- logger.log_dir=benchmarks/bf16_hopper/fp32_seed2
+- num_threads=1
+- checkpoint.every=10000
+- checkpoint.save_buffer=true
+- resume=auto
