@@ -28,6 +28,7 @@ from torchrl_least.training import (
     OBSERVATION_KEY,
     REPLAY_EXCLUDED_KEYS,
     BatchMetrics,
+    ForeachSoftUpdate,
     LeastRunFiles,
     LossMeter,
     RunFinished,
@@ -79,7 +80,7 @@ def make_loss_module(cfg: DictConfig, actor, critic, action_spec) -> tuple[REDQL
     # REDQLoss registers its target-entropy buffer at its first loss: register it now, so that a
     # checkpoint (which holds it) loads into a freshly built loss on resume.
     _ = loss_module.target_entropy
-    return loss_module, SoftUpdate(loss_module, eps=cfg.optim.target_update_polyak)
+    return loss_module, ForeachSoftUpdate(loss_module, eps=cfg.optim.target_update_polyak)
 
 
 def make_update(loss, optimizer, target_updater: SoftUpdate):

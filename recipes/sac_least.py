@@ -29,6 +29,7 @@ from torchrl_least.training import (
     OBSERVATION_KEY,
     REPLAY_EXCLUDED_KEYS,
     BatchMetrics,
+    ForeachSoftUpdate,
     LeastRunFiles,
     LossMeter,
     RunFinished,
@@ -75,7 +76,7 @@ def make_loss_module(cfg: DictConfig, actor, critic, action_spec) -> tuple[SACLo
         action_spec=action_spec,  # target entropy −|A|
     )
     loss_module.make_value_estimator(gamma=cfg.optim.gamma)
-    return loss_module, SoftUpdate(loss_module, eps=cfg.optim.target_update_polyak)
+    return loss_module, ForeachSoftUpdate(loss_module, eps=cfg.optim.target_update_polyak)
 
 
 def make_update(loss, optimizer, target_updater: SoftUpdate):

@@ -25,6 +25,7 @@ from torchrl_least.training import (
     OBSERVATION_KEY,
     REPLAY_EXCLUDED_KEYS,
     BatchMetrics,
+    ForeachSoftUpdate,
     LeastRunFiles,
     LossMeter,
     RunFinished,
@@ -85,7 +86,7 @@ def make_loss_module(cfg: DictConfig, actor, critic, action_spec) -> tuple[TD3Lo
         noise_clip=cfg.optim.noise_clip,
     )
     loss_module.make_value_estimator(gamma=cfg.optim.gamma)
-    return loss_module, SoftUpdate(loss_module, eps=cfg.optim.target_update_polyak)
+    return loss_module, ForeachSoftUpdate(loss_module, eps=cfg.optim.target_update_polyak)
 
 
 def make_update(loss, optimizer_critic, optimizer_actor, target_updater: SoftUpdate):

@@ -219,3 +219,34 @@ def test_bf16_is_refused_where_the_device_has_none(monkeypatch):
     with pytest.raises(ValueError, match="optim.precision must be one of"):
         _cfg("sac", "optim.precision=fp16")
     assert _cfg("sac").optim.precision == "fp32"
+
+
+@pytest.mark.parametrize("algorithm", ["td3", "sac", "redq"])
+def test_foreach_soft_update_is_torchrl_soft_update(algorithm):
+    """The recipes' ForeachSoftUpdate moves every target exactly as TorchRL's SoftUpdate does."""
+    from torchrl.objectives import SoftUpdate
+
+    from torchrl_least.training import ForeachSoftUpdate
+
+    cfg = _cfg(algorithm)
+    torch.manual_seed(0)
+    _, foreach_module, foreach_updater = _build(algorithm, cfg)
+    assert type(foreach_updater) is ForeachSoftUpdate
+    plain_module = copy.deepcopy(foreach_module)
+    plain_updater = SoftUpdate(plain_module, eps=foreach_updater.eps)
+    initial = copy.deepcopy(plain_module.state_dict())
+    for step in range(3):
+        with torch.no_grad():  # stand-in for optimiser steps: move every online parameter
+            for module in (plain_module, foreach_module):
+                for key in ("qvalue_network_params", "actor_network_params"):
+                    for param in getattr(module, key).values(True, True):
+                        if param.requires_grad:  # weights, not buffers such as TanhModule's bounds
+                            param.add_(0.01 * (step + 1))
+        plain_updater.step()
+        foreach_updater.step()
+    plain_state, foreach_state = plain_module.state_dict(), foreach_module.state_dict()
+    targets = [key for key in plain_state if key.startswith("target_") and plain_state[key].is_floating_point()]
+    assert targets and any(not torch.equal(plain_state[key], initial[key]) for key in targets)
+    for key, value in plain_state.items():
+        assert torch.equal(foreach_state[key], value), key
+    assert foreach_updater.state_dict() == plain_updater.state_dict()

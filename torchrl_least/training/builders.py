@@ -37,7 +37,7 @@ from torchrl.envs import (
     TransformedEnv,
 )
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
-from torchrl.objectives import LossModule
+from torchrl.objectives import LossModule, SoftUpdate
 from torchrl.record.loggers import Logger, get_logger
 
 from torchrl_least import LEAST, LEAST_KEYS, AdaptiveGaussianNoise, LEASTValueHook
@@ -52,6 +52,7 @@ __all__ = [
     "env_seed",
     "make_adam",
     "Bf16Loss",
+    "ForeachSoftUpdate",
     "bf16_unsupported",
     "make_fused_loss",
     "make_base_env",
@@ -302,6 +303,49 @@ def make_fused_loss(cfg: DictConfig, loss_module: LossModule):
         log.info("update step: bf16 autocast for the networks' matmuls (fp32 weights, optimiser and losses)")
         loss = Bf16Loss(loss, torch.device(cfg.device).type)
     return loss
+
+
+class ForeachSoftUpdate(SoftUpdate):
+    """TorchRL's ``SoftUpdate`` as one foreach ``lerp_`` over every target tensor: the same update, fewer dispatches.
+
+    ``SoftUpdate.step`` goes through a tensordict ``lerp_`` per network and checks every target
+    leaf; on the recipes' 256-256 TD3 networks that is ~210 µs per step on this CPU against
+    ~45 µs for one ``torch._foreach_lerp_`` over the same tensors (``benchmarks/README.md``). The
+    leaves are gathered once: optimisers and ``load_state_dict`` write into them in place.
+    State, checks and arguments are ``SoftUpdate``'s.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl.data import Bounded
+        >>> from torchrl.modules import MLP, TanhModule, ValueOperator
+        >>> from tensordict.nn import TensorDictModule, TensorDictSequential
+        >>> from torchrl.objectives import TD3Loss
+        >>> spec = Bounded(-1.0, 1.0, (2,))
+        >>> actor = TensorDictSequential(
+        ...     TensorDictModule(MLP(in_features=3, out_features=2, num_cells=[8]), ["observation"], ["param"]),
+        ...     TanhModule(["param"], ["action"], spec=spec))
+        >>> critic = ValueOperator(MLP(in_features=5, out_features=1, num_cells=[8]), in_keys=["action", "observation"])
+        >>> updater = ForeachSoftUpdate(TD3Loss(actor, critic, action_spec=spec), eps=0.995)
+        >>> updater.step()
+    """
+
+    _pairs: tuple[list[torch.Tensor], list[torch.Tensor]] | None = None
+
+    def step(self) -> None:
+        if not self.initialized:
+            raise RuntimeError(f"{type(self).__name__} must be initialized (init_()) before calling step()")
+        if self._pairs is None:
+            targets, sources = [], []
+            for key, source in self._sources.items():
+                target = self._targets.get(f"target_{key}")
+                for leaf in source.keys(True, True):
+                    if target[leaf].requires_grad:
+                        raise RuntimeError("the target parameter is part of a graph.")
+                    sources.append(source[leaf].data)
+                    targets.append(target[leaf].data)
+            self._pairs = (targets, sources)
+        targets, sources = self._pairs
+        torch._foreach_lerp_(targets, sources, 1 - self.eps)
 
 
 def bf16_unsupported(device: torch.device | str) -> str | None:
