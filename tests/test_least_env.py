@@ -33,6 +33,27 @@ def test_check_env_specs_halfcheetah_with_value_hook():
     assert torch.isnan(rollout["next", LEAST_KEYS.threshold]).all()  # not active yet
 
 
+def test_a_step_with_a_hook_leaves_the_previous_outputs_alone():
+    """The hook writes into a fresh "least" entry: the root's (the last step's outputs) is not touched."""
+    hook = LEASTValueHook.from_loss(make_td3_loss(17, 6, cheetah().action_spec))
+    least = LEAST(hook, max_episode_steps=1000)
+    least._reset(None, TensorDict(step_count=torch.zeros(1, 1, dtype=torch.long), batch_size=[1]))
+    previous = TensorDict(q=torch.full((1, 1), 3.0), td_error=torch.ones(1, 1), batch_size=[1])
+    root = TensorDict(observation=torch.randn(1, 17), action=torch.zeros(1, 6), least=previous.clone(), batch_size=[1])
+    next_td = TensorDict(
+        observation=torch.randn(1, 17), reward=torch.ones(1, 1), step_count=torch.ones(1, 1, dtype=torch.long),
+        terminated=torch.zeros(1, 1, dtype=torch.bool), truncated=torch.zeros(1, 1, dtype=torch.bool),
+        done=torch.zeros(1, 1, dtype=torch.bool), batch_size=[1],
+    )
+    out = least._step(root, next_td)
+    assert out["least"] is not root["least"]
+    assert root["least"].keys() == previous.keys()
+    for key in previous.keys():
+        assert torch.equal(root["least", key], previous[key]), key
+    assert set(out["least"].keys()) >= {"q", "td_error", "threshold", "stopped", "stop_rate"}
+    assert not torch.equal(out["least", "q"], previous["q"])  # this step's own Q̂
+
+
 def test_shadow_view_on_a_second_env_passes_check_env_specs_and_judge_agrees_with_its_steps():
     torch.manual_seed(0)
     train_base, eval_base = cheetah(), cheetah()

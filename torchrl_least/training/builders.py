@@ -280,7 +280,8 @@ def make_adam(params, lr: float, cfg: DictConfig) -> torch.optim.Adam:
 
 
 def make_fused_loss(cfg: DictConfig, loss_module: LossModule):
-    """What the update step calls: ``loss_module`` itself, or its fused view (``optim.fused_loss``).
+    """What the update step calls: ``loss_module`` itself, or its fused view (``optim.fused_loss``),
+    wrapped in :class:`Bf16Loss` when ``optim.precision=bf16``.
 
     ``auto`` fuses when the networks allow it (the recipes' MLPs: not DroQ's dropout and layer
     norm) and logs which path runs; ``true`` raises if they do not; ``false`` keeps TorchRL's loss.
@@ -309,23 +310,20 @@ class ForeachSoftUpdate(SoftUpdate):
     """TorchRL's ``SoftUpdate`` as one foreach ``lerp_`` over every target tensor: the same update, fewer dispatches.
 
     ``SoftUpdate.step`` goes through a tensordict ``lerp_`` per network and checks every target
-    leaf; on the recipes' 256-256 TD3 networks that is ~210 µs per step on this CPU against
-    ~45 µs for one ``torch._foreach_lerp_`` over the same tensors (``benchmarks/README.md``). The
+    leaf; on the recipes' 256-256 TD3 networks that is ~220 µs per step on this CPU against
+    ~60 µs for one ``torch._foreach_lerp_`` over the same tensors (``benchmarks/README.md``). The
     leaves are gathered once: optimisers and ``load_state_dict`` write into them in place.
     State, checks and arguments are ``SoftUpdate``'s.
 
+    Build it once the loss module is on its device: the tensors are gathered at the first step.
+
     Examples:
-        >>> import torch
-        >>> from torchrl.data import Bounded
-        >>> from torchrl.modules import MLP, TanhModule, ValueOperator
-        >>> from tensordict.nn import TensorDictModule, TensorDictSequential
-        >>> from torchrl.objectives import TD3Loss
-        >>> spec = Bounded(-1.0, 1.0, (2,))
-        >>> actor = TensorDictSequential(
-        ...     TensorDictModule(MLP(in_features=3, out_features=2, num_cells=[8]), ["observation"], ["param"]),
-        ...     TanhModule(["param"], ["action"], spec=spec))
-        >>> critic = ValueOperator(MLP(in_features=5, out_features=1, num_cells=[8]), in_keys=["action", "observation"])
-        >>> updater = ForeachSoftUpdate(TD3Loss(actor, critic, action_spec=spec), eps=0.995)
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl.modules import MLP, ValueOperator
+        >>> from torchrl.objectives import DDPGLoss
+        >>> actor = TensorDictModule(MLP(in_features=3, out_features=2, num_cells=[8]), ["observation"], ["action"])
+        >>> critic = ValueOperator(MLP(in_features=5, out_features=1, num_cells=[8]), in_keys=["observation", "action"])
+        >>> updater = ForeachSoftUpdate(DDPGLoss(actor, critic), eps=0.995)
         >>> updater.step()
     """
 
@@ -334,6 +332,8 @@ class ForeachSoftUpdate(SoftUpdate):
     def step(self) -> None:
         if not self.initialized:
             raise RuntimeError(f"{type(self).__name__} must be initialized (init_()) before calling step()")
+        for name in self._target_names:  # as SoftUpdate: lets the loss copy lazily initialised sources in
+            getattr(self.loss_module, name)
         if self._pairs is None:
             targets, sources = [], []
             for key, source in self._sources.items():

@@ -472,7 +472,9 @@ class LEAST(Transform):
         # dispatch as few of them as it can (benchmarks/least_overhead.py times it).
         num_envs = next_tensordict.batch_size.numel()
         if self.value_hook is not None:
-            transition = tensordict.exclude("next")
+            # Without the root "least" (the previous step's outputs, shared with the caller's
+            # tensordict), the hook writes into a fresh entry, which becomes this step's output.
+            transition = tensordict.exclude("next", LEAST_KEYS.q[0])
             transition.set("next", next_tensordict)
             least_td = self.value_hook(transition)[LEAST_KEYS.q[0]]
         try:
@@ -488,8 +490,7 @@ class LEAST(Transform):
         traces = self._traces
         if traces.shape[1] != num_envs:
             raise RuntimeError("LEAST saw a step before any reset: reset the env first.")
-        # rows: Q̂, G, τ (written below); one array, so the outputs are views of one tensor
-        values = np.empty((3, num_envs), dtype=np.float32)
+        values = np.empty((3, num_envs), dtype=np.float32)  # rows: Q̂, G, τ (written below)
         values[0] = _numpy(q).reshape(num_envs)
         values[1] = _numpy(td_error).reshape(num_envs)
         finite = np.isfinite(values[:2])
@@ -548,10 +549,11 @@ class LEAST(Transform):
 
         # With a hook, its fresh "least" entry (Q̂ and G in it) moves into the step output; Q̂
         # and G are rewritten only where they changed (NaN for non-finite) or are not float32.
-        keep_values = values_finite and q.dtype == td_error.dtype == torch.float32 and q.shape == td_error.shape
+        shape = (*next_tensordict.batch_size, 1)
+        keep_values = values_finite and q.dtype == td_error.dtype == torch.float32 and q.shape == td_error.shape == shape
         self._write_outputs(
             next_tensordict, values, stopped, decision, least_td,
-            attach=self.value_hook is not None, keep_values=keep_values and q.shape == (*next_tensordict.batch_size, 1),
+            attach=self.value_hook is not None, keep_values=keep_values,
         )
         return next_tensordict
 
