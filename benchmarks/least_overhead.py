@@ -89,12 +89,15 @@ def time_least_steps(least, num_envs, max_steps, repeats, with_values):
 
 
 def make_td3(hidden=(256, 256)):
+    # ReLU hidden layers, as the recipes' networks (TorchRL's MLP defaults to Tanh, whose kernel is
+    # several times slower than the matmuls on AVX2-only CPUs and would dominate the update)
     actor = TensorDictModule(
-        torch.nn.Sequential(MLP(in_features=OBS_DIM, out_features=ACT_DIM, num_cells=list(hidden)), torch.nn.Tanh()),
+        torch.nn.Sequential(MLP(in_features=OBS_DIM, out_features=ACT_DIM, num_cells=list(hidden),
+                                activation_class=torch.nn.ReLU), torch.nn.Tanh()),
         in_keys=["observation"], out_keys=["action"],
     )
-    critic = ValueOperator(MLP(in_features=OBS_DIM + ACT_DIM, out_features=1, num_cells=list(hidden)),
-                           in_keys=["observation", "action"])
+    critic = ValueOperator(MLP(in_features=OBS_DIM + ACT_DIM, out_features=1, num_cells=list(hidden),
+                               activation_class=torch.nn.ReLU), in_keys=["observation", "action"])
     loss = TD3Loss(actor, critic, action_spec=Bounded(-1.0, 1.0, shape=(ACT_DIM,)))
     loss.make_value_estimator(gamma=0.99)
     return actor, loss

@@ -246,3 +246,32 @@ def test_fused_actor_paths_of_the_recipes_equal_the_module_path():
         torch.testing.assert_close(moved, generic, rtol=1e-5, atol=1e-5, msg=type(loss).__name__)
         if isinstance(loss, SACLoss):
             assert not torch.allclose(fused, moved)
+
+
+def test_prepared_fast_path_equals_the_fused_call_and_follows_parameter_changes():
+    """The hook's no-grad fast path gives the fused forwards' numbers bit for bit, live."""
+    loss = make_td3_loss(OBS, ACT, SPEC)
+    hook = LEASTValueHook.from_loss(loss)
+    critic, actor = hook._fused_critic, hook._fused_actor
+    td = transition()
+
+    def by_fused_call():
+        q = critic(td, loss.qvalue_network_params).squeeze(-1).amin(0)
+        next_td = {"observation": td["next", "observation"]}
+        next_td["action"] = actor(next_td, loss.target_actor_network_params)[0]
+        next_value = critic(next_td, loss.target_qvalue_network_params).squeeze(-1).amin(0)
+        return q, next_value
+
+    for change in ("none", "in place", "new storage"):
+        with torch.no_grad():
+            for params in (loss.qvalue_network_params, loss.target_qvalue_network_params,
+                           loss.target_actor_network_params):
+                for p in params.values(True, True):
+                    if change == "in place":  # as an optimiser or a target update writes
+                        p.mul_(1.5)
+                    elif change == "new storage":  # as .to() or a `.data =` swap does
+                        p.data = p.data.clone() * -1.0
+            expected_q, expected_next = by_fused_call()
+            q, next_value = hook._fused_values(td)
+        assert torch.equal(q, expected_q) and torch.equal(next_value, expected_next), change
+        assert not q.requires_grad

@@ -11,11 +11,12 @@ Anything else falls back to ``vmap``.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Mapping
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
 from torch import Tensor, nn
 from torchrl.modules import MLP
 
@@ -42,9 +43,7 @@ def _chain(module: nn.Module, prefix: tuple[str, ...]) -> list[tuple[tuple[str, 
     return None
 
 
-def fused_mlp_forward(
-    module: nn.Module, prefix: tuple[str, ...] = ()
-) -> Callable[[TensorDictBase, TensorDictBase], Tensor] | None:
+def fused_mlp_forward(module: nn.Module, prefix: tuple[str, ...] = ()) -> _FusedMLP | None:
     """A function ``(inputs, params) -> (num_nets, *batch, out)`` equal to ``module`` under each params slice.
 
     With ``per_net=True`` the inputs carry a leading network dimension and slice ``i`` goes
@@ -68,46 +67,62 @@ def fused_mlp_forward(
     return _chain_forward(module.module, (*prefix, "module"), list(module.in_keys))
 
 
-def _chain_forward(network: nn.Module, prefix: tuple[str, ...], in_keys: list):
+def _chain_forward(network: nn.Module, prefix: tuple[str, ...], in_keys: list) -> _FusedMLP | None:
     """The fused forward of ``network`` (parameters under ``prefix``) on ``in_keys``, or None."""
     layers = _chain(network, prefix)
     if not layers or not isinstance(layers[0][1], nn.Linear):
         return None
-    first_weight = (*layers[0][0], "weight")
-    # the activations' own forward: the same function without nn.Module's call machinery
-    steps = [(key, None) if isinstance(layer, nn.Linear) else (key, layer.forward) for key, layer in layers]
-    leaves_cache: dict[int, tuple[Tensor, list]] = {}
+    return _FusedMLP(layers, in_keys)
 
-    def leaves(params: TensorDictBase) -> list:
+
+class _FusedMLP:
+    """``(inputs, params[, per_net]) -> (num_nets, *batch, out)``: a chain of Linear layers and activations.
+
+    Calling it looks the weights up in ``params`` (cached, see :meth:`leaves`) and works with
+    autograd. :meth:`prepare` and :meth:`run` are the no-grad fast path of the value hook: the
+    per-layer views (transposed weights, unsqueezed biases) are made once per parameter
+    tensordict, so a batch-1 forward is the arithmetic and little else. Both give the same
+    numbers: the same operations on the same tensors.
+    """
+
+    def __init__(self, layers: list[tuple[tuple[str, ...], nn.Module]], in_keys: list) -> None:
+        self.in_keys = in_keys
+        self._first_weight = (*layers[0][0], "weight")
+        # the activations' own forward: the same function without nn.Module's call machinery
+        self._steps = [(key, None) if isinstance(layer, nn.Linear) else (key, layer.forward) for key, layer in layers]
+        self._leaves_cache: dict[int, tuple[Tensor, list]] = {}
+        self._prepared_cache: dict[int, tuple[Tensor, int, tuple[int, list]]] = {}
+
+    def leaves(self, params: TensorDictBase) -> list:
         """``[(weight, bias) | activation]`` per layer, from ``params``.
 
         The lookups are cached per params tensordict (they cost more than the arithmetic at
         batch 1). Optimisers and target updates write in place, so cached tensors stay live;
         a tensordict whose first weight is no longer the cached one is looked up again.
         """
-        first = params[first_weight]
-        cached = leaves_cache.get(id(params))
+        first = params[self._first_weight]
+        cached = self._leaves_cache.get(id(params))
         if cached is not None and cached[0] is first:
             return cached[1]
         plan = [
             (params[(*key, "weight")], params.get((*key, "bias"))) if activation is None else activation
-            for key, activation in steps
+            for key, activation in self._steps
         ]
         if first.grad_fn is not None:
             # computed parameters (REDQ's concatenated ensemble): new every call, and caching them
             # would keep their autograd graph alive
             return plan
-        if len(leaves_cache) >= 8:  # transient tensordicts (detached views) come and go
-            leaves_cache.clear()
-        leaves_cache[id(params)] = (first, plan)
+        if len(self._leaves_cache) >= 8:  # transient tensordicts (detached views) come and go
+            self._leaves_cache.clear()
+        self._leaves_cache[id(params)] = (first, plan)
         return plan
 
-    def forward(inputs: TensorDictBase, params: TensorDictBase, per_net: bool = False) -> Tensor:
-        plan = leaves(params)
+    def __call__(self, inputs: TensorDictBase, params: TensorDictBase, per_net: bool = False) -> Tensor:
+        plan = self.leaves(params)
         stacked = params.batch_dims == 1
         # The env's inverse transforms may hand back a float64 action: compute in the weights' dtype.
         dtype = plan[0][0].dtype
-        x = torch.cat([inputs[key].to(dtype) for key in in_keys], dim=-1)
+        x = torch.cat([inputs[key].to(dtype) for key in self.in_keys], dim=-1)
         num_nets = params.batch_size[0] if stacked else 1
         if per_net:  # inputs already stacked per network: input i goes through network i
             if x.shape[0] != num_nets:
@@ -132,10 +147,55 @@ def _chain_forward(network: nn.Module, prefix: tuple[str, ...], in_keys: list):
             x = x.to(dtype)
         return x.reshape(num_nets, *batch_shape, x.shape[-1])
 
-    return forward
+    def prepare(self, params: TensorDictBase) -> tuple[int, torch.dtype, list]:
+        """``(num_nets, dtype, layers)`` for :meth:`run`, cached per params tensordict.
+
+        ``layers`` holds, per Linear, the bias as ``(num_nets, 1, out)`` and the weight as
+        ``(num_nets, in, out)``: views, made without autograd, so in-place optimiser and target
+        updates show through them. A tensordict whose first weight is another tensor, or whose
+        storage moved (``.to()``, ``.data =``), is prepared again. Only for use without grad.
+        """
+        first = params[self._first_weight]
+        cached = self._prepared_cache.get(id(params))
+        if cached is not None and cached[0] is first and cached[1] == first.data_ptr():
+            return cached[2]
+        stacked = params.batch_dims == 1
+        layers = []
+        with torch.no_grad():
+            for step in self.leaves(params):
+                if type(step) is tuple:
+                    weight, bias = step
+                    if not stacked:
+                        weight = weight.unsqueeze(0)
+                        bias = None if bias is None else bias.unsqueeze(0)
+                    layers.append((None if bias is None else bias.unsqueeze(1), weight.transpose(-1, -2)))
+                else:
+                    layers.append(step)
+        prepared = (params.batch_size[0] if stacked else 1, first.dtype, layers)
+        if first.grad_fn is None:
+            if len(self._prepared_cache) >= 8:
+                self._prepared_cache.clear()
+            self._prepared_cache[id(params)] = (first, first.data_ptr(), prepared)
+        return prepared
+
+    def run(self, inputs: Mapping[NestedKey, Tensor], prepared: tuple[int, torch.dtype, list]) -> Tensor:
+        """``(num_nets, *batch, out)`` from ``inputs`` (a tensordict or a dict of its ``in_keys``) with prepared layers."""
+        num_nets, dtype, layers = prepared
+        x = torch.cat([inputs[key].to(dtype) for key in self.in_keys], dim=-1)
+        batch_shape = x.shape[:-1]
+        x = x.reshape(1, -1, x.shape[-1]).expand(num_nets, -1, -1)
+        for step in layers:
+            if type(step) is tuple:
+                bias, weight_t = step
+                x = torch.bmm(x, weight_t) if bias is None else torch.baddbmm(bias, x, weight_t)
+            else:
+                x = step(x)
+        if x.dtype != dtype:
+            x = x.to(dtype)
+        return x.reshape(num_nets, *batch_shape, x.shape[-1])
 
 
-def fused_actor_forward(actor: nn.Module) -> Callable[[TensorDictBase, TensorDictBase], Tensor] | None:
+def fused_actor_forward(actor: nn.Module) -> _FusedMLP | _FusedTanhActor | _FusedTanhNormalLoc | None:
     """The deterministic action of ``actor`` under given parameters, fused, or None.
 
     Covers the two actors TorchRL's TD3 and SAC recipes build:
@@ -146,7 +206,8 @@ def fused_actor_forward(actor: nn.Module) -> Callable[[TensorDictBase, TensorDic
       ``TanhNormal(tanh_loc=False)`` (SAC, REDQ): the deterministic sample, the loc squashed
       into ``[low, high]``.
 
-    The result is ``(1, *batch, action_dim)`` like :func:`fused_mlp_forward`'s.
+    The result is ``(1, *batch, action_dim)`` like :func:`fused_mlp_forward`'s. Like it, the
+    returned object also has the no-grad fast path ``prepare(params)`` / ``run(x, prepared)``.
     """
     from tensordict.nn import NormalParamExtractor, TensorDictSequential
     from torchrl.modules import ProbabilisticActor, TanhModule, TanhNormal
@@ -161,22 +222,8 @@ def fused_actor_forward(actor: nn.Module) -> Callable[[TensorDictBase, TensorDic
             return None
         out_key = squash.out_keys[0]
         name = out_key if isinstance(out_key, str) else "_".join(out_key)
-        # the bounds are buffers of TanhModule, so they are read from params like the weights
         low_key, high_key = ("module", "1", f"{name}_low"), ("module", "1", f"{name}_high")
-
-        def td3_forward(inputs: TensorDictBase, params: TensorDictBase) -> Tensor:
-            low, high = params[low_key], params[high_key]
-            if params.batch_dims:
-                low, high = low.unsqueeze(-2), high.unsqueeze(-2)
-            feature = mlp(inputs, params).tanh()
-            if squash.clamp:
-                eps = torch.finfo(feature.dtype).resolution
-                feature = feature.clamp(-1 + eps, 1 - eps)
-            if squash.non_trivial:
-                feature = low + (high - low) * (feature + 1) / 2
-            return feature
-
-        return td3_forward
+        return _FusedTanhActor(mlp, low_key, high_key, squash.clamp, squash.non_trivial)
 
     if type(actor) is ProbabilisticActor and len(actor.module) == 2:
         body, head = actor.module
@@ -190,11 +237,63 @@ def fused_actor_forward(actor: nn.Module) -> Callable[[TensorDictBase, TensorDic
             return None
         low = torch.as_tensor(head.distribution_kwargs.get("low", -1.0))
         high = torch.as_tensor(head.distribution_kwargs.get("high", 1.0))
-
-        def sac_forward(inputs: TensorDictBase, params: TensorDictBase) -> Tensor:
-            loc = mlp(inputs, params).chunk(2, dim=-1)[0]
-            return low.to(loc) + (high.to(loc) - low.to(loc)) * (loc.tanh() + 1) / 2
-
-        return sac_forward
+        return _FusedTanhNormalLoc(mlp, low, high)
 
     return None
+
+
+class _FusedTanhActor:
+    """TD3's ``TensorDictSequential(MLP module, TanhModule)``: the MLP, then squashing into the bounds."""
+
+    def __init__(self, mlp: _FusedMLP, low_key: tuple, high_key: tuple, clamp: bool, non_trivial: bool) -> None:
+        self.mlp, self.in_keys = mlp, mlp.in_keys
+        # the bounds are buffers of TanhModule, so they are read from params like the weights
+        self._low_key, self._high_key = low_key, high_key
+        self._clamp, self._non_trivial = clamp, non_trivial
+
+    def _bounds(self, params: TensorDictBase) -> tuple[Tensor, Tensor]:
+        low, high = params[self._low_key], params[self._high_key]
+        if params.batch_dims:
+            low, high = low.unsqueeze(-2), high.unsqueeze(-2)
+        return low, high
+
+    def _squash(self, feature: Tensor, low: Tensor, high: Tensor) -> Tensor:
+        feature = feature.tanh()
+        if self._clamp:
+            eps = torch.finfo(feature.dtype).resolution
+            feature = feature.clamp(-1 + eps, 1 - eps)
+        if self._non_trivial:
+            feature = low + (high - low) * (feature + 1) / 2
+        return feature
+
+    def __call__(self, inputs: TensorDictBase, params: TensorDictBase) -> Tensor:
+        return self._squash(self.mlp(inputs, params), *self._bounds(params))
+
+    def prepare(self, params: TensorDictBase) -> tuple:
+        return self.mlp.prepare(params), *self._bounds(params)
+
+    def run(self, inputs: Mapping[NestedKey, Tensor], prepared: tuple) -> Tensor:
+        mlp, low, high = prepared
+        return self._squash(self.mlp.run(inputs, mlp), low, high)
+
+
+class _FusedTanhNormalLoc:
+    """SAC's deterministic action: the TanhNormal's loc squashed into ``[low, high]``."""
+
+    def __init__(self, mlp: _FusedMLP, low: Tensor, high: Tensor) -> None:
+        self.mlp, self.in_keys = mlp, mlp.in_keys
+        self._low, self._high = low, high
+
+    def _squash(self, features: Tensor) -> Tensor:
+        loc = features.chunk(2, dim=-1)[0]
+        low, high = self._low.to(loc), self._high.to(loc)
+        return low + (high - low) * (loc.tanh() + 1) / 2
+
+    def __call__(self, inputs: TensorDictBase, params: TensorDictBase) -> Tensor:
+        return self._squash(self.mlp(inputs, params))
+
+    def prepare(self, params: TensorDictBase) -> tuple:
+        return self.mlp.prepare(params)
+
+    def run(self, inputs: Mapping[NestedKey, Tensor], prepared: tuple) -> Tensor:
+        return self._squash(self.mlp.run(inputs, prepared))

@@ -159,6 +159,32 @@ class LEASTValueHook(TensorDictModuleBase):
     def _reduce(self, values: Tensor) -> Tensor:
         return values.amin(0) if self.reduction == "min" else values.mean(0)
 
+    def _fused_values(self, transition: TensorDictBase) -> tuple[Tensor, Tensor]:
+        """``(Q̂, V̄)`` through the fused networks' no-grad fast path, on plain tensors.
+
+        The per-layer views are prepared once per parameter tensordict (see
+        ``_FusedMLP.prepare``); what is left per call is the arithmetic and a handful of
+        lookups. The numbers are those of the fused forwards: the same operations.
+        """
+        critic, actor = self._fused_critic, self._fused_actor
+        q = self._reduce(critic.run(transition, critic.prepare(self._critic_params)).squeeze(-1))
+        next_inputs = {key: transition[_next(key)] for key in actor.in_keys}
+        next_inputs[self.action_key] = actor.run(next_inputs, actor.prepare(self._actor_params))[0]
+        next_values = critic.run(next_inputs, critic.prepare(self._target_critic_params))
+        return q, self._reduce(next_values.squeeze(-1))
+
+    def _module_values(self, transition: TensorDictBase) -> tuple[Tensor, Tensor]:
+        """``(Q̂, V̄)`` through the critic (fused or vmapped) and the actor as a module."""
+        q = self._reduce(self._critic_values(transition, self._critic_params))
+        next_td = transition["next"].select(*self._actor.in_keys)
+        with set_exploration_type(self.exploration_type):
+            if self._actor_params is None:
+                next_td = self._actor(next_td)
+            else:
+                with self._actor_params.to_module(self._actor):
+                    next_td = self._actor(next_td)
+        return q, self._reduce(self._critic_values(next_td, self._target_critic_params))
+
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         device = self._critic_params.device
@@ -168,20 +194,10 @@ class LEASTValueHook(TensorDictModuleBase):
             # an env's inverse transforms (DoubleToFloat on DMC) can turn the policy's action back
             # into float64; the critic computes in its own dtype
             transition = transition.copy().set(self.action_key, action.to(self._param_dtype))
-        q = self._reduce(self._critic_values(transition, self._critic_params))
         if self._fused_actor is not None and self._fused_critic is not None:
-            # plain dicts: the fused forwards only read their input keys
-            next_td = {key: transition[_next(key)] for key in self._actor.in_keys}
-            next_td[self.action_key] = self._fused_actor(next_td, self._actor_params)[0]
+            q, next_value = self._fused_values(transition)
         else:
-            next_td = transition["next"].select(*self._actor.in_keys)
-            with set_exploration_type(self.exploration_type):
-                if self._actor_params is None:
-                    next_td = self._actor(next_td)
-                else:
-                    with self._actor_params.to_module(self._actor):
-                        next_td = self._actor(next_td)
-        next_value = self._reduce(self._critic_values(next_td, self._target_critic_params))
+            q, next_value = self._module_values(transition)
         reward = transition["next", self.reward_key].reshape(q.shape)
         terminated = transition["next", self.terminated_key].reshape(q.shape)
         # G = |r + γ (1 − terminated) V̄ − Q̂|, in place on the fresh V̄ (fewer kernels at batch 1);
