@@ -6,7 +6,10 @@ works too, so the script is tested where no GPU is lent). Two parts:
 1. the update step alone, with the recipe's own ``make_loss_module`` / ``make_update`` on
    HalfCheetah-sized inputs (17-d observations, 6-d actions, 256-256 networks, batch 256): ms per
    update through TorchRL's loss and through its fused view, median of ``--repeats`` timed blocks
-   (TD3: critic updates, the actor and targets every second one, as the recipe);
+   (TD3: critic updates, the actor and targets every second one, as the recipe). For TD3 the
+   ``plain`` variants add a hand-written PyTorch update of the same shapes and schedule (plain
+   tensors, no tensordict: the floor an eager update can reach) and the same under
+   ``torch.compile``, which is what a compile-friendly fused update would give;
 2. the recipe end to end on HalfCheetah-v5 at UTD 1 (LEAST off), its ``time/training_fps``;
    skipped with ``--update-only``.
 
@@ -37,7 +40,121 @@ def _recipe(algorithm: str):
     return module
 
 
-VARIANTS = ("TorchRL", "fused", "fused+compile", "fused bf16")
+VARIANTS = ("TorchRL", "fused", "fused+compile", "fused bf16", "plain", "plain+compile")
+PLAIN_VARIANTS = ("plain", "plain+compile")
+
+
+def plain_td3_update(cfg, obs_dim: int, action_dim: int, device: torch.device, compile_losses: bool = False):
+    """A hand-written PyTorch TD3 update at the recipe's settings: ``update(batch) -> {"loss_qvalue": ...}``.
+
+    The same arithmetic as the recipe's fused TD3 update (twin 256-256 ReLU critics as one
+    ``baddbmm`` per layer, a tanh actor, target smoothing noise, clipped double-Q, the critic's
+    squared error summed over the critics, the actor's loss on the first critic, fused Adam, the actor and the targets every
+    ``policy_update_delay`` updates, foreach target lerp) on plain tensors: no tensordict, no
+    TorchRL loss. With ``compile_losses`` both losses run under ``torch.compile``. A timing
+    reference, not a training path: it is not checked against the recipe's numbers.
+    """
+    hidden = list(cfg.network.hidden_sizes)
+    generator = torch.Generator().manual_seed(0)
+
+    def layers(num_nets, sizes):
+        params = []
+        for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
+            bound = fan_in ** -0.5
+            weight = (torch.rand(num_nets, fan_out, fan_in, generator=generator) * 2 - 1) * bound
+            params += [weight.to(device).requires_grad_(), torch.zeros(num_nets, fan_out, device=device, requires_grad=True)]
+        return params
+
+    critic = layers(2, [obs_dim + action_dim, *hidden, 1])
+    actor = layers(1, [obs_dim, *hidden, action_dim])
+    target_critic = [p.detach().clone() for p in critic]
+    target_actor = [p.detach().clone() for p in actor]
+    gamma, tau = cfg.optim.gamma, 1.0 - cfg.optim.target_update_polyak  # lerp weight of the online net
+    noise, noise_clip = cfg.optim.policy_noise, cfg.optim.noise_clip
+
+    def mlp(x, params, num_nets):
+        x = x.expand(num_nets, *x.shape[-2:]) if x.dim() == 2 else x
+        for i in range(0, len(params), 2):
+            x = torch.baddbmm(params[i + 1].unsqueeze(1), x, params[i].transpose(-1, -2))
+            if i + 2 < len(params):
+                x = x.relu()
+        return x
+
+    def critic_loss(obs, action, next_obs, reward, terminated, critic, target_critic, target_actor):
+        with torch.no_grad():
+            smoothing = (torch.randn_like(action) * noise).clamp(-noise_clip, noise_clip)
+            next_action = (mlp(next_obs, target_actor, 1)[0].tanh() + smoothing).clamp(-1.0, 1.0)
+            next_value = mlp(torch.cat([next_obs, next_action], -1), target_critic, 2).amin(0)
+            target = reward + gamma * (~terminated) * next_value
+        q = mlp(torch.cat([obs, action], -1), critic, 2)
+        return (q - target).pow(2).mean((1, 2)).sum()
+
+    def actor_loss(obs, actor, first_critic):
+        action = mlp(obs, actor, 1)[0].tanh()
+        return -mlp(torch.cat([obs, action], -1), first_critic, 1)[0].mean()
+
+    if compile_losses:
+        critic_loss, actor_loss = torch.compile(critic_loss), torch.compile(actor_loss)
+    adam = dict(lr=cfg.optim.lr, eps=cfg.optim.adam_eps, fused=True)
+    critic_optim, actor_optim = torch.optim.Adam(critic, **adam), torch.optim.Adam(actor, **adam)
+    counter = itertools.count(1)
+
+    def update(batch):
+        obs, action = batch["observation"], batch["action"]
+        next_obs, reward, terminated = batch["next", "observation"], batch["next", "reward"], batch["next", "terminated"]
+        loss = critic_loss(obs, action, next_obs, reward, terminated, critic, target_critic, target_actor)
+        critic_optim.zero_grad(set_to_none=True)
+        loss.backward()
+        critic_optim.step()
+        if next(counter) % cfg.optim.policy_update_delay == 0:
+            policy_loss = actor_loss(obs, actor, [p.detach()[:1] for p in critic])
+            actor_optim.zero_grad(set_to_none=True)
+            policy_loss.backward()
+            actor_optim.step()
+            with torch.no_grad():
+                torch._foreach_lerp_(target_critic, [p.detach() for p in critic], tau)
+                torch._foreach_lerp_(target_actor, [p.detach() for p in actor], tau)
+        return {"loss_qvalue": loss.detach()}
+
+    return update
+
+
+def _recipe_update(recipe, cfg, name: str, algorithm: str, obs_dim: int, action_dim: int, spec, dev):
+    """The recipe's update step for variant ``name``: ``update(batch) -> loss tensordict``."""
+    from torchrl.objectives import group_optimizers
+
+    from torchrl_least.training import Bf16Loss, make_adam, make_critic, make_tanh_normal_actor
+    from torchrl_least.training.fused_losses import fuse_loss
+
+    if algorithm == "td3":
+        actor = recipe.make_td3_actor(cfg, obs_dim, spec, dev)
+    else:
+        actor = make_tanh_normal_actor(cfg, obs_dim, spec, dev)
+    loss_module, target_updater = recipe.make_loss_module(cfg, actor, make_critic(cfg, obs_dim, action_dim, dev), spec)
+    loss = loss_module if name == "TorchRL" else fuse_loss(loss_module)
+    if name == "fused bf16":
+        loss = Bf16Loss(loss, dev.type)
+    if algorithm == "td3":
+        step = recipe.make_update(
+            loss, make_adam(loss_module.qvalue_network_params, cfg.optim.lr, cfg),
+            make_adam(loss_module.actor_network_params, cfg.optim.lr, cfg), target_updater,
+        )
+        counter = itertools.count(1)  # the recipe's update counter: actor on every second update
+        if name == "fused+compile":
+            step = torch.compile(step)
+
+        def update(sampled, step=step, counter=counter):
+            return step(sampled, next(counter) % cfg.optim.policy_update_delay == 0)
+    else:
+        optimizer = group_optimizers(
+            make_adam(loss_module.actor_network_params, cfg.optim.lr, cfg),
+            make_adam(loss_module.qvalue_network_params, cfg.optim.lr, cfg),
+            torch.optim.Adam([loss_module.log_alpha], lr=cfg.optim.alpha_lr),
+        )
+        update = recipe.make_update(loss, optimizer, target_updater)
+        if name == "fused+compile":
+            update = torch.compile(update)
+    return update
 
 
 def time_updates(algorithm: str, device: str, updates: int, repeats: int, batch_size: int = 256,
@@ -47,21 +164,18 @@ def time_updates(algorithm: str, device: str, updates: int, repeats: int, batch_
     ``"TorchRL"``: TorchRL's loss; ``"fused"``: its fused view (the recipes' default);
     ``"fused+compile"``: the fused update step under ``torch.compile`` (default mode; the
     warm-up updates pay the compilation); ``"fused bf16"``: the fused view with
-    ``optim.precision=bf16`` (:class:`~torchrl_least.training.Bf16Loss`).
+    ``optim.precision=bf16`` (:class:`~torchrl_least.training.Bf16Loss`); ``"plain"`` and
+    ``"plain+compile"`` (TD3 only): :func:`plain_td3_update`, eager and compiled.
     """
+    if algorithm != "td3" and set(variants) & set(PLAIN_VARIANTS):
+        raise ValueError(f"the plain variants {PLAIN_VARIANTS} exist for td3 only, got algorithm={algorithm!r}")
     import hydra
     from tensordict import TensorDict
     from torchrl.data import Bounded
-    from torchrl.objectives import group_optimizers
 
     from torchrl_least.training import (
-        Bf16Loss,
-        make_adam,
-        make_critic,
-        make_tanh_normal_actor,
         resolve_config,
     )
-    from torchrl_least.training.fused_losses import fuse_loss
 
     recipe = _recipe(algorithm)
     with hydra.initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base=None):
@@ -79,38 +193,14 @@ def time_updates(algorithm: str, device: str, updates: int, repeats: int, batch_
     }, [batch_size]).to(dev)
     results = {}
     for name in variants:
-        if algorithm == "td3":
-            actor = recipe.make_td3_actor(cfg, obs_dim, spec, dev)
+        if name in PLAIN_VARIANTS:
+            update = plain_td3_update(cfg, obs_dim, action_dim, dev, compile_losses=name == "plain+compile")
         else:
-            actor = make_tanh_normal_actor(cfg, obs_dim, spec, dev)
-        loss_module, target_updater = recipe.make_loss_module(cfg, actor, make_critic(cfg, obs_dim, action_dim, dev), spec)
-        loss = loss_module if name == "TorchRL" else fuse_loss(loss_module)
-        if name == "fused bf16":
-            loss = Bf16Loss(loss, dev.type)
-        if algorithm == "td3":
-            step = recipe.make_update(
-                loss, make_adam(loss_module.qvalue_network_params, cfg.optim.lr, cfg),
-                make_adam(loss_module.actor_network_params, cfg.optim.lr, cfg), target_updater,
-            )
-            counter = itertools.count(1)  # the recipe's update counter: actor on every second update
-            if name == "fused+compile":
-                step = torch.compile(step)
-
-            def update(sampled, step=step, counter=counter):
-                return step(sampled, next(counter) % cfg.optim.policy_update_delay == 0)
-        else:
-            optimizer = group_optimizers(
-                make_adam(loss_module.actor_network_params, cfg.optim.lr, cfg),
-                make_adam(loss_module.qvalue_network_params, cfg.optim.lr, cfg),
-                torch.optim.Adam([loss_module.log_alpha], lr=cfg.optim.alpha_lr),
-            )
-            update = recipe.make_update(loss, optimizer, target_updater)
-            if name == "fused+compile":
-                update = torch.compile(update)
+            update = _recipe_update(recipe, cfg, name, algorithm, obs_dim, action_dim, spec, dev)
         warmup_start = time.perf_counter()
         for _ in range(10):
             update(batch)
-        if name == "fused+compile":
+        if name.endswith("+compile"):
             print(f"  {name}: 10 warm-up updates (compilation included) took {time.perf_counter() - warmup_start:.1f} s",
                   flush=True)
         blocks = []

@@ -50,3 +50,23 @@ def test_update_device_check_times_both_paths_on_cpu(algorithm):
     results = update_device_check.time_updates(algorithm, "cpu", updates=2, repeats=1, batch_size=32, variants=variants)
     assert set(results) == set(variants)
     assert all(ms > 0 for ms in results.values())
+
+
+def test_update_device_check_plain_td3_reference_trains_and_is_td3_only():
+    """The hand-written TD3 update (the eager floor beside the recipe's) runs, and its critic loss falls."""
+    import torch
+    from tensordict import TensorDict
+
+    results = update_device_check.time_updates("td3", "cpu", updates=2, repeats=1, batch_size=32, variants=("plain",))
+    assert set(results) == {"plain"} and results["plain"] > 0
+    with hydra.initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base=None):
+        cfg = resolve_config(hydra.compose("td3", overrides=["logger.backend=none"]), "td3", overrides=[])
+    torch.manual_seed(0)
+    update = update_device_check.plain_td3_update(cfg, 3, 1, torch.device("cpu"))
+    batch = TensorDict({"observation": torch.randn(64, 3), "action": torch.rand(64, 1) * 2 - 1,
+                        "next": {"observation": torch.randn(64, 3), "reward": torch.randn(64, 1),
+                                 "terminated": torch.zeros(64, 1, dtype=torch.bool)}}, [64])
+    losses = [float(update(batch)["loss_qvalue"]) for _ in range(60)]
+    assert losses[-1] < losses[0]
+    with pytest.raises(ValueError, match="td3 only"):
+        update_device_check.time_updates("sac", "cpu", updates=1, repeats=1, variants=("plain",))
