@@ -250,3 +250,26 @@ def test_foreach_soft_update_is_torchrl_soft_update(algorithm):
     for key, value in plain_state.items():
         assert torch.equal(foreach_state[key], value), key
     assert foreach_updater.state_dict() == plain_updater.state_dict()
+
+
+def test_detached_first_critics_are_the_detached_tensordict_slice_without_building_it():
+    """``critic(inputs, params, detach=True, first=k)`` equals ``critic(inputs, params.detach()[:k])``, bit for bit."""
+    recipe = _recipe("td3")
+    cfg = _cfg("td3")
+    spec = Bounded(-torch.ones(ACTION_DIM), torch.ones(ACTION_DIM), (ACTION_DIM,))
+    actor = recipe.make_td3_actor(cfg, OBS_DIM, spec, torch.device("cpu"))
+    loss_module, _ = recipe.make_loss_module(cfg, actor, make_critic(cfg, OBS_DIM, ACTION_DIM, torch.device("cpu")), spec)
+    critic = FusedTD3Loss(loss_module)._critic
+    params = loss_module.qvalue_network_params
+    action = torch.rand(BATCH, ACTION_DIM, requires_grad=True)
+    inputs = {"observation": torch.randn(BATCH, OBS_DIM), "action": action}
+    first = critic(inputs, params, detach=True, first=1)
+    assert torch.equal(first, critic(inputs, params.detach()[0]))
+    both = critic(inputs, params, detach=True)
+    assert torch.equal(both, critic(inputs, params.detach()))
+    first.sum().backward()  # the gradient reaches the action, never the critic's weights
+    assert action.grad is not None and all(p.grad is None for p in params.values(True, True))
+    with pytest.raises(ValueError, match="first=3"):
+        critic(inputs, params, first=3)
+    with pytest.raises(ValueError, match="first=1"):
+        critic(inputs, params[0], first=1)

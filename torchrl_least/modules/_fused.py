@@ -117,13 +117,30 @@ class _FusedMLP:
         self._leaves_cache[id(params)] = (first, plan)
         return plan
 
-    def __call__(self, inputs: TensorDictBase, params: TensorDictBase, per_net: bool = False) -> Tensor:
+    def __call__(
+        self, inputs: TensorDictBase, params: TensorDictBase, per_net: bool = False, *,
+        detach: bool = False, first: int | None = None,
+    ) -> Tensor:
+        """Run the chain; ``detach`` uses the weights without their gradient, ``first`` only the first networks.
+
+        ``detach=True, first=1`` gives what ``params.detach()[0]`` would, without building two
+        tensordicts (~0.1–0.2 ms at every TD3 actor step): the same tensors, viewed.
+        """
         plan = self.leaves(params)
         stacked = params.batch_dims == 1
+        num_nets = params.batch_size[0] if stacked else 1
+        if first is not None:
+            if not stacked or not 1 <= first <= num_nets:
+                raise ValueError(f"first={first} needs parameters stacked along at least {first} networks")
+            num_nets = first
+        if detach or first is not None:
+            plan = [
+                tuple(None if t is None else _view(t, detach, first) for t in step) if type(step) is tuple else step
+                for step in plan
+            ]
         # The env's inverse transforms may hand back a float64 action: compute in the weights' dtype.
         dtype = plan[0][0].dtype
         x = torch.cat([inputs[key].to(dtype) for key in self.in_keys], dim=-1)
-        num_nets = params.batch_size[0] if stacked else 1
         if per_net:  # inputs already stacked per network: input i goes through network i
             if x.shape[0] != num_nets:
                 raise ValueError(f"per_net inputs have {x.shape[0]} stacks for {num_nets} networks")
@@ -240,6 +257,11 @@ def fused_actor_forward(actor: nn.Module) -> _FusedMLP | _FusedTanhActor | _Fuse
         return _FusedTanhNormalLoc(mlp, low, high)
 
     return None
+
+
+def _view(tensor: Tensor, detach: bool, first: int | None) -> Tensor:
+    tensor = tensor.detach() if detach else tensor
+    return tensor if first is None else tensor[:first]
 
 
 class _FusedTanhActor:

@@ -157,8 +157,8 @@ class FusedTD3Loss:
         """``−Q_1(s, π(s))`` averaged over the batch, the first critic's weights detached, as ``TD3Loss.actor_loss``."""
         loss = self.loss_module
         action = self._actor(sampled, loss.actor_network_params)[0]
-        first_critic = loss.qvalue_network_params.detach()[0]
-        q = self._critic({"observation": sampled["observation"], "action": action}, first_critic)[0].squeeze(-1)
+        inputs = {"observation": sampled["observation"], "action": action}
+        q = self._critic(inputs, loss.qvalue_network_params, detach=True, first=1)[0].squeeze(-1)
         return -q.mean(), {}
 
 
@@ -205,7 +205,7 @@ class FusedSACLoss:
 
         observation = sampled["observation"]
         action, log_prob = _rsample_log_prob(self._dist(observation, loss.actor_network_params))
-        q = self._critic({"observation": observation, "action": action}, loss.qvalue_network_params.detach())
+        q = self._critic({"observation": observation, "action": action}, loss.qvalue_network_params, detach=True)
         loss_actor = (alpha * log_prob - q.min(0)[0].squeeze(-1)).mean()
         loss_alpha = loss._alpha_loss(log_prob.detach()).mean()
         return TensorDict(
