@@ -4,8 +4,9 @@ TorchRL losses evaluate their critic ensemble with ``vmap`` over stacked paramet
 which costs ~0.4 ms of Python per call at batch 1 — more than the networks' arithmetic.
 For the common case (a ``TensorDictModule`` whose network is a chain of ``nn.Linear``
 and parameter-free activations, like TorchRL's ``MLP``), the same numbers come from one
-``baddbmm`` per layer over all critics at once. The weights are looked up in the live
-parameter tensordict at every call, so optimiser and target updates are always seen.
+``baddbmm`` per layer over all critics at once. The weights are the live parameter
+tensordict's own tensors (views of them on the value hook's no-grad path), so optimiser and
+target updates are always seen.
 Anything else falls back to ``vmap``.
 """
 
@@ -44,7 +45,7 @@ def _chain(module: nn.Module, prefix: tuple[str, ...]) -> list[tuple[tuple[str, 
 
 
 def fused_mlp_forward(module: nn.Module, prefix: tuple[str, ...] = ()) -> _FusedMLP | None:
-    """A function ``(inputs, params) -> (num_nets, *batch, out)`` equal to ``module`` under each params slice.
+    """A callable ``(inputs, params) -> (num_nets, *batch, out)`` equal to ``module`` under each params slice.
 
     With ``per_net=True`` the inputs carry a leading network dimension and slice ``i`` goes
     through network ``i``.
@@ -170,7 +171,9 @@ class _FusedMLP:
         ``layers`` holds, per Linear, the bias as ``(num_nets, 1, out)`` and the weight as
         ``(num_nets, in, out)``: views, made without autograd, so in-place optimiser and target
         updates show through them. A tensordict whose first weight is another tensor, or whose
-        storage moved (``.to()``, ``.data =``), is prepared again. Only for use without grad.
+        storage moved (``.to()``, ``.data =``), is prepared again; the other leaves are taken to
+        move with the first (a module's ``.to()`` moves them all; ``load_state_dict`` copies in
+        place and moves none). Only for use without grad.
         """
         first = params[self._first_weight]
         cached = self._prepared_cache.get(id(params))
@@ -224,7 +227,7 @@ def fused_actor_forward(actor: nn.Module) -> _FusedMLP | _FusedTanhActor | _Fuse
       into ``[low, high]``.
 
     The result is ``(1, *batch, action_dim)`` like :func:`fused_mlp_forward`'s. Like it, the
-    returned object also has the no-grad fast path ``prepare(params)`` / ``run(x, prepared)``.
+    returned object also has the no-grad fast path ``prepare(params)`` / ``run(inputs, prepared)``.
     """
     from tensordict.nn import NormalParamExtractor, TensorDictSequential
     from torchrl.modules import ProbabilisticActor, TanhModule, TanhNormal
