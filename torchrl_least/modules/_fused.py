@@ -150,17 +150,7 @@ class _FusedMLP:
         else:
             batch_shape = x.shape[:-1]
             x = x.reshape(1, -1, x.shape[-1]).expand(num_nets, -1, -1)
-        for step in plan:
-            if type(step) is tuple:
-                weight, bias = step
-                if not stacked:
-                    weight = weight.unsqueeze(0)
-                    bias = None if bias is None else bias.unsqueeze(0)
-                x = torch.bmm(x, weight.transpose(-1, -2)) if bias is None else torch.baddbmm(
-                    bias.unsqueeze(1), x, weight.transpose(-1, -2)
-                )
-            else:
-                x = step(x)
+        x = _apply_layers(x, _layer_views(plan, stacked))
         if x.dtype != dtype:  # under bf16 autocast: the matmuls ran in bf16, what follows is fp32
             x = x.to(dtype)
         return x.reshape(num_nets, *batch_shape, x.shape[-1])
@@ -180,17 +170,8 @@ class _FusedMLP:
         if cached is not None and cached[0] is first and cached[1] == first.data_ptr():
             return cached[2]
         stacked = params.batch_dims == 1
-        layers = []
         with torch.no_grad():
-            for step in self.leaves(params):
-                if type(step) is tuple:
-                    weight, bias = step
-                    if not stacked:
-                        weight = weight.unsqueeze(0)
-                        bias = None if bias is None else bias.unsqueeze(0)
-                    layers.append((None if bias is None else bias.unsqueeze(1), weight.transpose(-1, -2)))
-                else:
-                    layers.append(step)
+            layers = _layer_views(self.leaves(params), stacked)
         prepared = (params.batch_size[0] if stacked else 1, first.dtype, layers)
         if first.grad_fn is None:
             if len(self._prepared_cache) >= 8:
@@ -203,13 +184,7 @@ class _FusedMLP:
         num_nets, dtype, layers = prepared
         x = torch.cat([inputs[key].to(dtype) for key in self.in_keys], dim=-1)
         batch_shape = x.shape[:-1]
-        x = x.reshape(1, -1, x.shape[-1]).expand(num_nets, -1, -1)
-        for step in layers:
-            if type(step) is tuple:
-                bias, weight_t = step
-                x = torch.bmm(x, weight_t) if bias is None else torch.baddbmm(bias, x, weight_t)
-            else:
-                x = step(x)
+        x = _apply_layers(x.reshape(1, -1, x.shape[-1]).expand(num_nets, -1, -1), layers)
         if x.dtype != dtype:
             x = x.to(dtype)
         return x.reshape(num_nets, *batch_shape, x.shape[-1])
@@ -260,6 +235,32 @@ def fused_actor_forward(actor: nn.Module) -> _FusedMLP | _FusedTanhActor | _Fuse
         return _FusedTanhNormalLoc(mlp, low, high)
 
     return None
+
+
+def _layer_views(plan: list, stacked: bool) -> list:
+    """Per Linear ``(bias as (N, 1, out) or None, weight as (N, in, out))``, views of ``plan``'s tensors."""
+    layers = []
+    for step in plan:
+        if type(step) is tuple:
+            weight, bias = step
+            if not stacked:
+                weight = weight.unsqueeze(0)
+                bias = None if bias is None else bias.unsqueeze(0)
+            layers.append((None if bias is None else bias.unsqueeze(1), weight.transpose(-1, -2)))
+        else:
+            layers.append(step)
+    return layers
+
+
+def _apply_layers(x: Tensor, layers: list) -> Tensor:
+    """``x`` (``(N, B, in)``) through ``layers`` from :func:`_layer_views`: one (b)addbmm per Linear."""
+    for step in layers:
+        if type(step) is tuple:
+            bias, weight_t = step
+            x = torch.bmm(x, weight_t) if bias is None else torch.baddbmm(bias, x, weight_t)
+        else:
+            x = step(x)
+    return x
 
 
 def _view(tensor: Tensor, detach: bool, first: int | None) -> Tensor:
