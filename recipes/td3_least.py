@@ -31,6 +31,7 @@ from torchrl_least.training import (
     RunFinished,
     RuntimeState,
     Throughput,
+    TrainingEpisodeLog,
     critic_fau,
     evaluate,
     finish_run,
@@ -163,6 +164,8 @@ def main(cfg: DictConfig) -> None:
     snapshots = make_replay_snapshot(cfg, least, loss_module, counters.frames)
     # LEAST: the cut-step histogram and the reflection set at LEAST's start, beside the logs
     least_files = LeastRunFiles(least, cfg.logger.log_dir)
+    # Every finished training episode: its length, return, end position (mazes) and whether LEAST cut it
+    episode_log = TrainingEpisodeLog(cfg.logger.log_dir, counters.frames)
 
     # The update step: TorchRL's TD3 loss, evaluated through fused forwards when the networks allow.
     update = maybe_compile(
@@ -188,6 +191,7 @@ def main(cfg: DictConfig) -> None:
         batch_metrics.update(batch, random_actions)  # LEAST: also the batch's cuts and thresholds
         snapshots.update(batch, counters.frames)
         least_files.update(counters.frames)
+        episode_log.update(batch, counters.frames)
         replay_buffer.extend(batch.reshape(-1).exclude(*REPLAY_EXCLUDED_KEYS))
 
         trained = counters.frames >= cfg.collector.init_random_frames

@@ -3,7 +3,8 @@
 #   results/run_band.sh EXPERIMENT AGENT SEED
 #     EXPERIMENT: hopper (TD3, Hopper-v5, 300k frames, LEAST from 100k: the first runs' settings)
 #                 halfcheetah (TD3, HalfCheetah-v5, 300k frames, LEAST from 75k: the paper's quarter)
-#                 maze (SAC, dead-end PointMaze; size and budget from results/pointmaze_budget)
+#                 walker2d (TD3, Walker2d-v5, Hopper's settings)
+#                 maze (SAC, the small dead-end PointMaze, 200k frames, LEAST from 40k, K = 150)
 #     AGENT: least | vanilla          SEED: 0, 1, 2, ...
 # The run goes to results/<experiment dir>/<agent>_seed<SEED>. Called again after a crash or the end
 # of a session, it continues from the run's latest checkpoint; a finished run (its DONE file) is
@@ -14,7 +15,7 @@ set -euo pipefail
 # job: bash reads it as it goes), so the repository comes from LEAST_REPO when it is set.
 cd "${LEAST_REPO:-$(dirname "$0")/..}"
 export MUJOCO_GL=egl
-EXPERIMENT=${1:?usage: results/run_band.sh hopper|halfcheetah|maze least|vanilla SEED}
+EXPERIMENT=${1:?usage: results/run_band.sh hopper|halfcheetah|walker2d|maze least|vanilla SEED}
 AGENT=${2:?usage: results/run_band.sh EXPERIMENT least|vanilla SEED}
 SEED=${3:?usage: results/run_band.sh EXPERIMENT AGENT SEED}
 case "$AGENT" in least) ENABLED=true ;; vanilla) ENABLED=false ;; *) echo "AGENT must be least or vanilla" >&2; exit 2 ;; esac
@@ -28,14 +29,20 @@ case "$EXPERIMENT" in
     DIR=results/halfcheetah_td3 RECIPE=recipes/td3_least.py
     ARGS=(env.name=HalfCheetah-v5 collector.total_frames=300000 least.start_frames=75000
           logger.eval_every=20000 logger.eval_episodes=5 "logger.snapshot_frames=[200000]" checkpoint.every=25000) ;;
+  walker2d)
+    # Hopper's settings exactly (issue: Walker2d is one of the paper's two clearest MuJoCo gains)
+    DIR=results/walker2d_td3 RECIPE=recipes/td3_least.py
+    ARGS=(env.name=Walker2d-v5 collector.total_frames=300000 least.start_frames=100000
+          logger.eval_every=20000 logger.eval_episodes=5 "logger.snapshot_frames=[200000]" checkpoint.every=25000) ;;
   maze)
-    # shellcheck source=/dev/null
-    source results/pointmaze_budget/budget.env  # MAZE_SIZE, MAZE_FRAMES, MAZE_START (set from the budget search)
-    DIR=results/pointmaze_${MAZE_SIZE} RECIPE=recipes/sac_least.py
-    ARGS=(env.name=pointmaze-"$MAZE_SIZE" collector.total_frames="$MAZE_FRAMES" collector.init_random_frames=2000
-          collector.frames_per_batch=500 least.start_frames="$MAZE_START" least.init_episodes=40
-          logger.eval_every=5000 logger.eval_episodes=10 logger.log_every=2 checkpoint.every=10000) ;;
-  *) echo "EXPERIMENT must be hopper, halfcheetah or maze" >&2; exit 2 ;;
+    # The small dead-end maze as it is (7 x 7, 50-step episodes, L2 reward, gamma 0.95, replay 1e5),
+    # 200k frames, LEAST (band) from 40k (20 %), K = 150; warm-up and batches as the budget search's run.
+    DIR=results/pointmaze_small RECIPE=recipes/sac_least.py
+    ARGS=(env.name=pointmaze-small collector.total_frames=200000 collector.init_random_frames=2000
+          collector.frames_per_batch=500 least.start_frames=40000 least.init_episodes=150
+          logger.eval_every=5000 logger.eval_episodes=10 logger.log_every=2 "logger.snapshot_frames=[200000]"
+          checkpoint.every=10000) ;;
+  *) echo "EXPERIMENT must be hopper, halfcheetah, walker2d or maze" >&2; exit 2 ;;
 esac
 RUN=$DIR/${AGENT}_seed$SEED
 if [[ -e $RUN/DONE ]]; then echo "[run_band] $RUN is done"; exit 0; fi

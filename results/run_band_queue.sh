@@ -3,8 +3,7 @@
 # and resuming interrupted ones: start it again after a session's end and it picks up where it was.
 #   nohup results/run_band_queue.sh > results/band_queue.log 2>&1 &
 # Jobs are "EXPERIMENT AGENT SEED" lines (QUEUE="..." QUEUE_SET=1 replaces the list); the default
-# queue is every run of results/README.md's band experiments (the vanilla Hopper runs are the first
-# experiment's, unchanged by the rule), and the maze's once results/pointmaze_budget/budget.env exists.
+# queue is the maze's and Walker2d's runs (below).
 set -uo pipefail
 # The whole script is one block that bash parses before it runs anything, and the jobs run a copy of
 # run_band.sh and of the committed code: editing either file, or the package, while a queue runs
@@ -25,18 +24,12 @@ RUNNER=$(mktemp)
 cp results/run_band.sh "$RUNNER"
 trap 'rm -f "$RUNNER"; rm -rf "$SNAPSHOT"' EXIT
 JOBS=${JOBS:-2}
-QUEUE=${QUEUE:-"hopper least 0
-hopper least 1
-hopper least 2
-halfcheetah vanilla 0
-halfcheetah least 0
-halfcheetah vanilla 1
-halfcheetah least 1
-halfcheetah vanilla 2
-halfcheetah least 2"}
-# The maze's five seeds join the queue once the budget search has written its budget.
-if [[ -z ${QUEUE_SET:-} && -f results/pointmaze_budget/budget.env ]]; then
-  for seed in 0 1 2 3 4; do QUEUE+=$'\n'"maze vanilla $seed"$'\n'"maze least $seed"; done
+# The default queue: the maze's five pairs, then Walker2d's three (finished runs are skipped, so the
+# earlier Hopper and HalfCheetah runs are not listed). A pair (vanilla and LEAST of one seed) runs side by side.
+if [[ -z ${QUEUE_SET:-} ]]; then
+  QUEUE=""
+  for seed in 0 1 2 3 4; do QUEUE+="maze vanilla $seed"$'\n'"maze least $seed"$'\n'; done
+  for seed in 0 1 2; do QUEUE+="walker2d vanilla $seed"$'\n'"walker2d least $seed"$'\n'; done
 fi
 while read -r experiment agent seed; do
   [[ -z $experiment ]] && continue

@@ -29,6 +29,7 @@ from torchrl_least.training import (
     load_checkpoint,
     make_env,
     read_stop_steps,
+    read_train_episodes,
     resolve_config,
     save_checkpoint,
     truncate_csv_scalars,
@@ -153,6 +154,13 @@ def assert_run_is_consistent(log_dir: Path, total: int = 1000, max_steps: int = 
     active = scalars(log_dir, "least/active")
     assert all(value == 0.0 for step, value in active if step < start) and active[-1][1] == 1.0
     assert num_cuts[-1][0] == total and [step for step, _ in num_cuts] == sorted({step for step, _ in num_cuts})
+    # train_episodes.csv: one row per finished episode, its cuts those the transform counted
+    episodes = read_train_episodes(log_dir)
+    assert len(episodes["length"]) == sum(value for _, value in scalars(log_dir, "train/episodes"))
+    assert episodes["cut"].sum() == num_cuts[-1][1]
+    assert ((episodes["length"] >= 1) & (episodes["length"] <= max_steps)).all()
+    assert (np.diff(episodes["frames"]) >= 0).all() and episodes["frames"][-1] <= total
+    assert not (episodes["cut"] & episodes["terminated"]).any()  # a cut is a truncation, never a termination
 
 
 # -- smoke runs ---------------------------------------------------------------------------------
@@ -274,6 +282,11 @@ def test_sac_pointmaze_parallel_envs(tmp_path):
     config = load_checkpoint(checkpoints(log_dir)[-1])["config"]
     assert config["optim"]["gamma"] == 0.95 and config["env"]["max_episode_steps"] == 50
     assert config["least"]["early_step"] == 20  # 0.4 L for SAC
+    # The maze's episodes end at a position inside the maze, a cut one where LEAST cut it
+    episodes = read_train_episodes(log_dir)
+    assert np.isfinite(episodes["x"]).all() and np.isfinite(episodes["y"]).all()
+    assert set(episodes["env"].tolist()) == {0, 1}
+    assert (np.abs(episodes["x"]) < 4).all() and (np.abs(episodes["y"]) < 4).all()
 
 
 def _logged(log_dir: Path) -> dict[str, list[tuple[int, float]]]:

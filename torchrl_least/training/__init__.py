@@ -54,6 +54,7 @@ from torchrl_least.training.diagnostics import (
     read_stop_steps,
 )
 from torchrl_least.training.env_state import RuntimeState
+from torchrl_least.training.episode_log import TRAIN_EPISODES_FILE, TrainingEpisodeLog, read_train_episodes
 from torchrl_least.training.metrics import (
     EVAL_POSITIONS_FILE,
     BatchMetrics,
@@ -97,6 +98,9 @@ __all__ = [
     "OBSERVATION_KEY",
     "PAPER_BUDGET",
     "REPLAY_EXCLUDED_KEYS",
+    "TRAIN_EPISODES_FILE",
+    "TrainingEpisodeLog",
+    "read_train_episodes",
     "BatchMetrics",
     "Checkpointer",
     "Counters",
