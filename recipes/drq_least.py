@@ -40,6 +40,7 @@ from torchrl_least.training import (
     LossMeter,
     RunFinished,
     Throughput,
+    begin_run,
     critic_fau,
     finish_run,
     log_metrics,
@@ -102,6 +103,7 @@ def main(cfg: DictConfig) -> None:
     next_eval = next_multiple(counters.frames, cfg.logger.eval_every)
     pbar = tqdm.tqdm(total=cfg.collector.total_frames, initial=counters.frames, desc=f"DrQ-v2 {cfg.env.name}")
 
+    begin_run(cfg, checkpointer)  # the run folder changes from here on: config.yaml, logs past the checkpoint
     for batch in collector:
         timer.mark("collect")
         random_actions = counters.frames < cfg.collector.init_random_frames

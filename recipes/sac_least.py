@@ -36,6 +36,7 @@ from torchrl_least.training import (
     RuntimeState,
     Throughput,
     TrainingEpisodeLog,
+    begin_run,
     critic_fau,
     evaluate,
     finish_run,
@@ -170,6 +171,7 @@ def main(cfg: DictConfig) -> None:
     next_eval = next_multiple(counters.frames, cfg.logger.eval_every)
     pbar = tqdm.tqdm(total=cfg.collector.total_frames, initial=counters.frames, desc=f"SAC {task_name(cfg.env)}")
 
+    begin_run(cfg, checkpointer)  # the run folder changes from here on: config.yaml, logs past the checkpoint
     for batch in collector:
         timer.mark("collect")
         random_actions = counters.frames < cfg.collector.init_random_frames

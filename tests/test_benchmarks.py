@@ -43,10 +43,12 @@ def test_throughput_rejects_bad_arguments():
 
 
 @pytest.mark.parametrize("algorithm", ["td3", "sac", "redq"])
-def test_update_device_check_times_both_paths_on_cpu(algorithm):
-    from torchrl_least.training import bf16_unsupported
+def test_update_device_check_times_both_paths_on_cpu(algorithm, monkeypatch):
+    import torch
 
-    variants = ("TorchRL", "fused") + (("fused bf16",) if bf16_unsupported("cpu") is None else ())
+    # bf16 too on every CPU: emulated where it is not native (slow, not at these sizes), never dropped
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: True, raising=False)
+    variants = ("TorchRL", "fused", "fused bf16")
     results = update_device_check.time_updates(algorithm, "cpu", updates=2, repeats=1, batch_size=32, variants=variants)
     assert set(results) == set(variants)
     assert all(ms > 0 for ms in results.values())

@@ -60,9 +60,11 @@ def test_resume_drops_the_rows_after_the_checkpoint_and_a_fresh_start_removes_th
     log = TrainingEpisodeLog(tmp_path)
     for frames in (100, 200, 300):
         log.update(make_batch([True], [frames // 100]), frames=frames)
-    TrainingEpisodeLog(tmp_path, frames_done=200)  # resumed from the 200-frame checkpoint
-    assert read_train_episodes(tmp_path)["frames"].tolist() == [100, 200]
-    TrainingEpisodeLog(tmp_path, frames_done=0)
+    resumed = TrainingEpisodeLog(tmp_path, frames_done=200)  # resumed from the 200-frame checkpoint
+    assert read_train_episodes(tmp_path)["frames"].tolist() == [100, 200, 300]  # untouched until it runs
+    resumed.update(make_batch([True], [4]), frames=250)
+    assert read_train_episodes(tmp_path)["frames"].tolist() == [100, 200, 250]
+    TrainingEpisodeLog(tmp_path, frames_done=0).update(make_batch([False], [1]), frames=50)
     assert not (tmp_path / TRAIN_EPISODES_FILE).exists() and read_train_episodes(tmp_path) is None
 
 

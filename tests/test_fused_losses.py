@@ -173,19 +173,19 @@ def test_bad_fused_loss_setting_is_named():
         _cfg("td3", "num_threads=0")
 
 
-needs_bf16 = pytest.mark.skipif(
-    __import__("torchrl_least.training", fromlist=["bf16_unsupported"]).bf16_unsupported("cpu") is not None,
-    reason="this CPU has no native bf16",
-)
 
 
-@needs_bf16
 @pytest.mark.parametrize("fused_loss", ["auto", "false"])
 @pytest.mark.parametrize("algorithm", ["td3", "sac", "redq"])
-def test_bf16_updates_train_with_fp32_weights_and_losses(algorithm, fused_loss):
-    """optim.precision=bf16: finite fp32 losses near the fp32 ones, fp32 weights that move."""
+def test_bf16_updates_train_with_fp32_weights_and_losses(algorithm, fused_loss, monkeypatch):
+    """optim.precision=bf16: finite fp32 losses near the fp32 ones but not equal to them, fp32 weights that move.
+
+    Runs on every CPU: where bf16 is not native the config check is told it is, and the bf16
+    matmuls are emulated (slow, but not at these sizes), so the test runs in CI too.
+    """
     from torchrl_least.training import Bf16Loss
 
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: True, raising=False)
     torch.manual_seed(0)
     cfg32 = _cfg(algorithm, f"optim.fused_loss={fused_loss}")
     cfg16 = _cfg(algorithm, f"optim.fused_loss={fused_loss}", "optim.precision=bf16")
@@ -204,6 +204,8 @@ def test_bf16_updates_train_with_fp32_weights_and_losses(algorithm, fused_loss):
             assert half[key].dtype == torch.float32 and torch.isfinite(half[key]).all(), key
             # bf16 keeps ~3 significant digits: near, not equal
             torch.testing.assert_close(half[key], full[key], rtol=0.1, atol=0.05, msg=key)
+    # ... and really computed in bf16: with autocast a no-op the losses would equal fp32's bit for bit
+    assert any(not torch.equal(half[key], full[key]) for full, half in zip(losses32, losses16) for key in full.keys())
     for key, value in module16.state_dict().items():
         if value.is_floating_point():
             assert value.dtype == torch.float32, key

@@ -5,7 +5,9 @@ SIGKILL continues from its own latest checkpoint when the same multirun is start
 
 from __future__ import annotations
 
+import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -100,7 +102,15 @@ def test_sigkilled_multirun_started_again_resumes_each_job_from_its_checkpoint(t
     for job in jobs:
         frames = killed_at[job.name]
         if frames < total:
-            assert f"resume=auto: {job} holds a checkpoint at {frames} frames" in job_log(job)
+            log = job_log(job)
+            assert f"resume=auto: {job} holds a checkpoint at {frames} frames" in log
+            # the resume itself, not only a run that reached the budget: the checkpoint's state was
+            # loaded (its LEAST had seen episodes), and the run folder records one exact resume
+            restored = re.search(rf"resumed \S+ at {frames} frames; LEAST state (\{{.*?\}})", log)
+            assert restored and json.loads(restored.group(1))["least/episodes"] > 0, log[-2000:]
+            assert (job / "resumes.csv").read_text() == f"frames,buffer_restored\n{frames},1\n"
+        else:
+            assert "already finished" in job_log(job) and not (job / "resumes.csv").exists()
         final = load_checkpoint(find_checkpoint(job))
         assert final["counters"]["frames"] == total
         assert final["state_dicts"]["least"]["_extra_state"]["frames_seen"] == total  # one continued LEAST

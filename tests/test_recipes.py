@@ -259,7 +259,9 @@ def test_redq_smoke_batched_envs(tmp_path):
     for name in TRAIN_METRICS + LEAST_METRICS + ["train/alpha", "train/loss_alpha"]:
         assert scalars(log_dir, name), name
     assert_run_is_consistent(log_dir)
-    assert all(value > 0 for _, value in scalars(log_dir, "train/alpha"))
+    alphas = [value for _, value in scalars(log_dir, "train/alpha")]
+    assert all(value > 0 for value in alphas) and alphas[-1] != alphas[0]  # α is learned: it moved
+    assert alphas[0] != load_checkpoint(checkpoints(log_dir)[-1])["config"]["optim"]["alpha_init"]
     assert least_state(checkpoints(log_dir)[-1])["frames_seen"] == 1000
     # A resume of the two serial envs (REDQ's loss registers a buffer lazily: it must load too).
     proc = run_recipe("redq", f"resume={log_dir}", "collector.total_frames=1200", cwd=tmp_path)
@@ -355,8 +357,18 @@ def test_any_task_trains_with_least_and_logs_its_derived_defaults(tmp_path, algo
     assert thresholds and np.isfinite(thresholds).all()
     assert scalars(log_dir, "eval/episode_return")
     assert list(log_dir.glob(f"{algorithm}_{task}_least_seed0"))
-    config = load_checkpoint(checkpoints(log_dir)[-1])["config"]
+    checkpoint = load_checkpoint(checkpoints(log_dir)[-1])
+    config = checkpoint["config"]
     assert config["least"]["start_frames"] == int(fraction * 1000) and config["least"]["early_step"] >= 1
+    # It trained: finite losses from the first update after the warm-up on, and actions (warm-up and
+    # policy alike, from the saved replay buffer) inside the task's own bounds
+    for name in ("train/loss_qvalue", "train/loss_actor"):
+        losses = scalars(log_dir, name)
+        assert losses and losses[0][0] >= 300 and all(np.isfinite(value) for _, value in losses), name
+    storage = checkpoint["replay_buffer"]["_storage"]
+    actions = storage["_storage"]["action"][: storage["_len"]]
+    bound = {"Pendulum-v1": 2.0}.get(task, 1.0)
+    assert len(actions) == 1000 and actions.abs().max() <= bound and actions[300:].std() > 0
 
 
 def test_derived_defaults_follow_the_budget_and_the_task():
@@ -562,31 +574,6 @@ def test_state_recipes_actors_map_onto_humanoids_action_bounds():
             assert action.abs().max() > 0.39  # saturated pre-activations reach the bound itself
 
 
-def test_resume_auto_continues_the_run_folders_run_or_starts_one(tmp_path):
-    from omegaconf import OmegaConf
-
-    from torchrl_least.training import RunFinished
-
-    run_dir = tmp_path / "run"
-    args = (f"logger.log_dir={run_dir}", "collector.total_frames=2000", "collector.init_random_frames=100",
-            "collector.frames_per_batch=100")
-    fresh = resolve("sac", *args)
-    assert fresh.resume is None  # the default resume=auto, and no checkpoint in the folder yet
-    saved = {"config": OmegaConf.to_container(fresh), "counters": {"frames": 1000, "updates": 0, "batches": 10},
-             "algorithm": "sac"}
-    save_checkpoint(saved, run_dir / "checkpoints" / "ckpt_0000001000.pt")
-    resumed = resolve("sac", *args, "optim.lr=1e-3")
-    assert resumed.resume == str(run_dir / "checkpoints" / "ckpt_0000001000.pt")
-    assert resumed.optim.lr == 1e-3 and resumed.collector.total_frames == 2000  # the saved config + this command line
-    assert resolve("sac", *args, "resume=null").resume is None  # null: always a fresh run
-    saved["counters"]["frames"] = 2000
-    save_checkpoint(saved, run_dir / "checkpoints" / "ckpt_0000002000.pt")
-    with pytest.raises(RunFinished, match="already finished"):
-        resolve("sac", *args)
-    extended = resolve("sac", *args[:1], "collector.total_frames=3000", *args[2:])  # a larger budget extends it
-    assert extended.resume.endswith("ckpt_0000002000.pt") and extended.collector.total_frames == 3000
-
-
 def _assert_same_state(a, b, path: str = "") -> None:
     """Two checkpoint trees are equal bit for bit (tensors with NaNs in the same places)."""
     if isinstance(a, dict):
@@ -610,13 +597,15 @@ def _assert_same_state(a, b, path: str = "") -> None:
 def test_sigkill_then_resume_equals_the_uninterrupted_run(tmp_path, algorithm, task):
     """A run killed with SIGKILL and started again ends where the uninterrupted run of its seed does.
 
-    Bit for bit: every scalar logged after the checkpoint it resumed from, the reflection sets,
-    β, the counters, the networks and the optimisers.
+    Bit for bit, with the default checkpoint settings (the replay buffer saved): every scalar
+    logged (before and after the checkpoint it resumed from), the training episodes' log, the
+    reflection sets, β, the counters, the networks and the optimisers. The restart must say it
+    restored the checkpoint (a restart from frame 0 of the same seed would log the same rows).
     """
     total = 2000
     overrides = [*[o for o in SMOKE if not o.startswith(("collector.total_frames", "env.max_episode_steps"))],
                  f"collector.total_frames={total}", f"env.name={task}", "seed=5", "num_threads=1",
-                 "logger.backend=csv", "checkpoint.save_buffer=true"]
+                 "logger.backend=csv"]
     if not task.startswith("pointmaze"):
         overrides.append("env.max_episode_steps=50")  # the small maze's own limit is 50 too
     run_recipe(algorithm, *overrides, f"logger.log_dir={tmp_path / 'whole'}", cwd=tmp_path)
@@ -636,16 +625,21 @@ def test_sigkill_then_resume_equals_the_uninterrupted_run(tmp_path, algorithm, t
     assert 1000 <= resumed_from < total
     again = subprocess.run(command, cwd=tmp_path, env=recipe_env(), capture_output=True, text=True, timeout=TIMEOUT)
     assert again.returncode == 0, again.stderr[-3000:]
-    assert f"holds a checkpoint at {resumed_from} frames" in again.stdout + again.stderr
+    output = again.stdout + again.stderr
+    assert f"holds a checkpoint at {resumed_from} frames" in output
+    frames, restored = resumed_least_state(output)  # printed once every part was loaded
+    assert frames == resumed_from and restored["least/episodes"] > 0
+    assert "without the replay buffer" not in output
+    assert (killed / "resumes.csv").read_text() == f"frames,buffer_restored\n{resumed_from},1\n"
 
     whole, restarted = _logged(tmp_path / "whole"), _logged(killed)
     assert whole.keys() == restarted.keys()
     compared = 0
     for name in whole:
-        after = [row for row in whole[name] if row[0] > resumed_from]
-        assert [row for row in restarted[name] if row[0] > resumed_from] == after, name
-        compared += len(after)
+        assert restarted[name] == whole[name], name  # every row: before the checkpoint and after it
+        compared += sum(row[0] > resumed_from for row in whole[name])
     assert compared > 100 and any(row[0] > resumed_from for row in whole["eval/episode_return"])
+    assert (killed / "train_episodes.csv").read_text() == (tmp_path / "whole" / "train_episodes.csv").read_text()
     final_whole = load_checkpoint(checkpoints(tmp_path / "whole")[-1])
     final_restarted = load_checkpoint(checkpoints(killed)[-1])
     assert final_whole["counters"] == final_restarted["counters"] and final_whole["counters"]["frames"] == total
@@ -664,3 +658,60 @@ def test_a_task_whose_package_is_missing_is_a_config_error():
         pytest.skip("Box2D is installed here: LunarLander builds")
     with pytest.raises(ValueError, match=re.escape("env.name='LunarLanderContinuous-v3' needs a package")):
         resolve("sac", "env.name=LunarLanderContinuous-v3")
+
+
+def _folder_digest(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.slow
+def test_rerunning_into_a_run_folder_never_continues_another_run(tmp_path):
+    """The issue's table, as a new user meets it: SAC on Hopper-v5, commands run again into one folder."""
+    log_dir = tmp_path / "run"
+    base = [*[o for o in SMOKE if not o.startswith("collector.total_frames")], "collector.total_frames=600",
+            "env.name=Hopper-v5", "logger.backend=csv", f"logger.log_dir={log_dir}",
+            f"hydra.run.dir={tmp_path / 'hydra'}"]  # Hydra's own .hydra/ copy goes elsewhere
+    run_recipe("sac", *base, cwd=tmp_path)
+    finished = _folder_digest(log_dir)
+    # the same command: nothing to do, and nothing touched
+    proc = run_recipe("sac", *base, cwd=tmp_path)
+    assert "already finished (600 of 600 frames)" in proc.stdout + proc.stderr
+    assert _folder_digest(log_dir) == finished
+    for change, listed in ((["seed=1"], "seed: 0 → 1"),
+                           (["env.name=Walker2d-v5"], "env.name: 'Hopper-v5' → 'Walker2d-v5'"),
+                           (["least.enabled=false"], "least.enabled: True → False"),
+                           (["seed=1", "collector.total_frames=900"], "seed: 0 → 1"),
+                           (["optim.gamma=0.9", "seed=7"], "optim.gamma: 0.99 → 0.9")):
+        keys = {c.split("=")[0] for c in change}
+        proc = run_recipe("sac", *[o for o in base if o.split("=")[0] not in keys], *change, cwd=tmp_path,
+                          expect_ok=False)
+        assert proc.returncode != 0 and listed in proc.stderr, (change, proc.stderr[-2000:])
+        assert "resume=null" in proc.stderr and "Nothing was changed on disk" in proc.stderr
+        assert _folder_digest(log_dir) == finished, change  # config.yaml, logs and checkpoints as they were
+    # a longer budget extends the run and says so
+    proc = run_recipe("sac", *[o for o in base if not o.startswith("collector.total_frames")],
+                      "collector.total_frames=800", cwd=tmp_path)
+    assert "600 → 800: extending the run" in proc.stdout + proc.stderr
+    assert load_checkpoint(checkpoints(log_dir)[-1])["counters"]["frames"] == 800
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("resume", ["auto", "null"])
+def test_a_start_that_crashes_while_building_leaves_the_folder_as_it_was(tmp_path, monkeypatch, resume):
+    """A resume (auto) or a fresh start over an old run (null) that fails before training changes no file."""
+    log_dir = tmp_path / "run"
+    overrides = [*[o for o in SMOKE if not o.startswith("collector.total_frames")], "collector.total_frames=600",
+                 "env.name=Hopper-v5", "logger.backend=csv", f"logger.log_dir={log_dir}"]
+    run_recipe("sac", *overrides, cwd=tmp_path)
+    before = _folder_digest(log_dir)
+    monkeypatch.syspath_prepend(str(RECIPES))
+    import sac_least
+
+    def broken_collector(*_args, **_kwargs):
+        raise RuntimeError("the collector could not be built")
+
+    monkeypatch.setattr(sac_least, "make_collector", broken_collector)
+    cfg = compose("sac", *overrides, "collector.total_frames=800", f"resume={resume}")
+    with pytest.raises(RuntimeError, match="could not be built"):
+        sac_least.main.__wrapped__(cfg)
+    assert _folder_digest(log_dir) == before

@@ -378,3 +378,14 @@ def test_figures_plot_the_synthetic_runs_data(runs_dir, tmp_path, monkeypatch):
     # FAU: 0.5 - 0.05 i for every run
     fau = panel("critic_fau", "pointmaze-small")["lines"]["SAC (n=2)"]
     np.testing.assert_allclose(fau[1], [0.5, 0.45, 0.4, 0.35])
+
+
+def test_a_run_resumed_without_its_buffer_is_marked(runs_dir, tmp_path):
+    from torchrl_least.report import write_report
+
+    run_path = next(path for path in sorted((runs_dir / "sweep").iterdir()) if path.is_dir())
+    (run_path / "resumes.csv").write_text("frames,buffer_restored\n1000,1\n3000,0\n")
+    run = next(run for run in find_runs(runs_dir)[0] if run.path == run_path)
+    assert run.resumes_without_buffer == [3000]
+    text = write_report(runs_dir, tmp_path / "report", reps=50).read_text()
+    assert "resumed without their replay buffer" in text and f"`sweep/{run_path.name}`: at 3,000 frames" in text

@@ -248,25 +248,36 @@ def test_fused_actor_paths_of_the_recipes_equal_the_module_path():
             assert not torch.allclose(fused, moved)
 
 
-def test_prepared_fast_path_equals_the_fused_call_and_follows_parameter_changes():
-    """The hook's no-grad fast path gives the fused forwards' numbers bit for bit, live."""
-    loss = make_td3_loss(OBS, ACT, SPEC)
+@pytest.mark.parametrize("algorithm", ["td3", "sac"])
+def test_prepared_fast_path_equals_the_fused_call_and_follows_parameter_changes(algorithm):
+    """The hook's no-grad fast path gives the fused forwards' numbers bit for bit, live.
+
+    Each change touches only the last Linear of every network, so a fast path that checks only
+    the first layer for moved storage would return stale numbers.
+    """
+    loss = make_td3_loss(OBS, ACT, SPEC) if algorithm == "td3" else make_sac_loss(OBS, ACT, SPEC)
     hook = LEASTValueHook.from_loss(loss)
     critic, actor = hook._fused_critic, hook._fused_actor
+    assert critic is not None and actor is not None  # the fast path is the one under test
+    actor_params = hook._actor_params
     td = transition()
 
     def by_fused_call():
         q = critic(td, loss.qvalue_network_params).squeeze(-1).amin(0)
         next_td = {"observation": td["next", "observation"]}
-        next_td["action"] = actor(next_td, loss.target_actor_network_params)[0]
+        next_td["action"] = actor(next_td, actor_params)[0]
         next_value = critic(next_td, loss.target_qvalue_network_params).squeeze(-1).amin(0)
         return q, next_value
 
+    def last_linear(params):
+        names = sorted({key[:-1] for key in params.keys(True, True) if key[-1] == "weight"})
+        return [params[(*names[-1], leaf)] for leaf in ("weight", "bias")]
+
+    previous_q = None
     for change in ("none", "in place", "new storage"):
         with torch.no_grad():
-            for params in (loss.qvalue_network_params, loss.target_qvalue_network_params,
-                           loss.target_actor_network_params):
-                for p in params.values(True, True):
+            for params in (loss.qvalue_network_params, loss.target_qvalue_network_params, actor_params):
+                for p in last_linear(params):
                     if change == "in place":  # as an optimiser or a target update writes
                         p.mul_(1.5)
                     elif change == "new storage":  # as .to() or a `.data =` swap does
@@ -274,4 +285,9 @@ def test_prepared_fast_path_equals_the_fused_call_and_follows_parameter_changes(
             expected_q, expected_next = by_fused_call()
             q, next_value = hook._fused_values(td)
         assert torch.equal(q, expected_q) and torch.equal(next_value, expected_next), change
-        assert not q.requires_grad
+        out = hook(td.clone())  # the public call, outside no_grad: it must not build a graph itself
+        assert torch.equal(out[LEAST_KEYS.q].squeeze(-1), q), change
+        assert not out[LEAST_KEYS.q].requires_grad and not out[LEAST_KEYS.td_error].requires_grad
+        if change != "none":
+            assert not torch.equal(q, previous_q), change  # the change reached the numbers
+        previous_q = q

@@ -78,8 +78,8 @@ logger:
 
 checkpoint:
   every: 100_000                 # frames between two checkpoints (one is always written at the end); 0: only the end
-  keep: 2                        # most recent checkpoints kept
-  save_buffer: false             # also save the replay buffer (its whole storage); false: a resumed run refills it
+  keep: 1                        # most recent checkpoints kept (each holds the replay buffer: the latest is enough, writes are atomic)
+  save_buffer: true              # also save the replay buffer (its whole storage), so a resume is exact; false: a resumed run refills it (logged, and noted in resumes.csv)
 
 compile:
   compile: false                 # torch.compile the update step

@@ -1,7 +1,8 @@
 """Resolve and check the DrQ-v2 recipe's config (``recipes/config/drq.yaml``) before anything is built.
 
-Same contract as :func:`torchrl_least.training.resolve_config` for the state-based recipes: on
-``resume=<dir>`` the saved config is taken and only the keys given on the command line are applied;
+Same contract as :func:`torchrl_least.training.resolve_config` for the state-based recipes: a
+resume is checked against the checkpoint's run first (:mod:`torchrl_least.training.resume`), then
+the saved config is taken and only the keys given on the command line are applied;
 otherwise the ``null`` task-dependent keys are filled from :data:`~torchrl_least.drqv2.presets.DMC_TASKS`;
 then every value is checked, and a ``ValueError`` names the first bad key.
 """
@@ -15,7 +16,6 @@ from collections.abc import Sequence
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_least.drqv2.presets import LEAST_DMC, dmc_task
-from torchrl_least.training.checkpoint import find_checkpoint, load_checkpoint
 from torchrl_least.training.config import (  # the same checks, so errors read alike in every recipe
     _choice,
     _device,
@@ -26,9 +26,9 @@ from torchrl_least.training.config import (  # the same checks, so errors read a
     command_line_overrides,
     migrate_least_config,
     overridden_keys,
-    resolve_auto_resume,
     validate_stop_rule,
 )
+from torchrl_least.training.resume import resolve_resume
 
 __all__ = ["ALGORITHM", "resolve_drq_config", "validate_drq_config"]
 
@@ -49,17 +49,18 @@ def resolve_drq_config(cfg: DictConfig, overrides: Sequence[str] | None = None) 
     """
     explicit = overridden_keys(command_line_overrides() if overrides is None else overrides)
     cfg = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
-    resolve_auto_resume(cfg, explicit)
-    if cfg.get("resume"):
-        checkpoint = find_checkpoint(cfg.resume)
-        saved = load_checkpoint(checkpoint, mmap=True)
-        if saved["algorithm"] != ALGORITHM:
-            raise ValueError(f"resume: {str(checkpoint)!r} is a {saved['algorithm']} run, not {ALGORITHM}")
-        resumed = OmegaConf.create(saved["config"])
-        for key in sorted(explicit - {"resume"}):
-            OmegaConf.update(resumed, key, OmegaConf.select(cfg, key), force_add=True)
-        resumed.resume = str(checkpoint)
-        cfg = resumed
+
+    def resolve_fresh(fresh: DictConfig) -> DictConfig:
+        _fill_task_defaults(fresh)
+        validate_drq_config(fresh)
+        return fresh
+
+    # The check against a checkpoint comes first and writes nothing (torchrl_least.training.resume).
+    resumed = resolve_resume(cfg, ALGORITHM, explicit, resolve_fresh, lambda saved: migrate_least_config(saved.least))
+    if resumed is None:
+        cfg.resume = None
+        return resolve_fresh(cfg)
+    cfg = resumed[0]
     _fill_task_defaults(cfg)
     validate_drq_config(cfg)
     return cfg

@@ -92,7 +92,7 @@ class _FusedMLP:
         # the activations' own forward: the same function without nn.Module's call machinery
         self._steps = [(key, None) if isinstance(layer, nn.Linear) else (key, layer.forward) for key, layer in layers]
         self._leaves_cache: dict[int, tuple[Tensor, list]] = {}
-        self._prepared_cache: dict[int, tuple[Tensor, int, tuple[int, list]]] = {}
+        self._prepared_cache: dict[int, tuple[Tensor, list, tuple[int, list]]] = {}
 
     def leaves(self, params: TensorDictBase) -> list:
         """``[(weight, bias) | activation]`` per layer, from ``params``.
@@ -160,23 +160,24 @@ class _FusedMLP:
 
         ``layers`` holds, per Linear, the bias as ``(num_nets, 1, out)`` and the weight as
         ``(num_nets, in, out)``: views, made without autograd, so in-place optimiser and target
-        updates show through them. A tensordict whose first weight is another tensor, or whose
-        storage moved (``.to()``, ``.data =``), is prepared again; the other leaves are taken to
-        move with the first (a module's ``.to()`` moves them all; ``load_state_dict`` copies in
-        place and moves none). Only for use without grad.
+        updates show through them. A tensordict whose first weight is another tensor, or any of
+        whose weights and biases has moved storage (``.to()``, ``.data =`` on any layer), is
+        prepared again (``load_state_dict`` copies in place and moves none). Only for use without grad.
         """
         first = params[self._first_weight]
         cached = self._prepared_cache.get(id(params))
-        if cached is not None and cached[0] is first and cached[1] == first.data_ptr():
+        if cached is not None and cached[0] is first and all(t.data_ptr() == p for t, p in cached[1]):
             return cached[2]
         stacked = params.batch_dims == 1
+        plan = self.leaves(params)
         with torch.no_grad():
-            layers = _layer_views(self.leaves(params), stacked)
+            layers = _layer_views(plan, stacked)
         prepared = (params.batch_size[0] if stacked else 1, first.dtype, layers)
         if first.grad_fn is None:
             if len(self._prepared_cache) >= 8:
                 self._prepared_cache.clear()
-            self._prepared_cache[id(params)] = (first, first.data_ptr(), prepared)
+            tensors = [t for step in plan if type(step) is tuple for t in step if t is not None]
+            self._prepared_cache[id(params)] = (first, [(t, t.data_ptr()) for t in tensors], prepared)
         return prepared
 
     def run(self, inputs: Mapping[NestedKey, Tensor], prepared: tuple[int, torch.dtype, list]) -> Tensor:

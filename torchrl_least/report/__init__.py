@@ -92,6 +92,11 @@ def write_report(
     lines += table(["task", "group", "seeds", "log", "run folders"], [
         [g.task, g.label, ", ".join(map(str, g.seeds)), "/".join(sorted({r.source for r in g.runs})),
          ", ".join(f"`{_relative(r.path, runs_dir)}`" for r in g.runs)] for g in groups]) + [""]
+    without_buffer = [(run, frames) for run in runs for frames in run.resumes_without_buffer]
+    if without_buffer:
+        lines += ["Runs resumed without their replay buffer (the buffer refilled from there, so these runs "
+                  "differ from uninterrupted ones):", ""]
+        lines += [f"- `{_relative(run.path, runs_dir)}`: at {frames:,} frames" for run, frames in without_buffer] + [""]
     if skipped:
         lines += ["Skipped folders:", ""] + [f"- `{_relative(path, runs_dir)}`: {why}" for path, why in skipped] + [""]
     lines += learning_curves_section(groups, out)

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from torchrl_least.analysis import read_run_scalars
+from torchrl_least.training.run import RESUMES_FILE
 
 __all__ = [
     "ALGORITHM_LABELS",
@@ -79,6 +80,15 @@ class Run:
     @property
     def seed(self) -> int:
         return int(self.config.get("seed", 0))
+
+    @property
+    def resumes_without_buffer(self) -> list[int]:
+        """The frames at which the run was resumed with an empty replay buffer (its ``resumes.csv``)."""
+        path = self.path / RESUMES_FILE
+        if not path.exists():
+            return []
+        rows = [line.split(",") for line in path.read_text().splitlines()[1:] if line]
+        return [int(frames) for frames, restored in rows if restored.strip() == "0"]
 
 
 @dataclass

@@ -41,8 +41,8 @@ from torchrl_least.training.checkpoint import (
     truncate_csv_scalars,
 )
 from torchrl_least.training.config import (
+    ResumeMismatch,
     RunFinished,
-    resolve_auto_resume,
     resolve_config,
     task_name,
     validate_config,
@@ -79,9 +79,10 @@ from torchrl_least.training.presets import (
     EnvPreset,
     env_preset,
 )
-from torchrl_least.training.run import finish_run, start_run
+from torchrl_least.training.run import RESUMES_FILE, begin_run, finish_run, start_run
 
 __all__ = [
+    "ResumeMismatch",
     "RunFinished",
     "RuntimeState",
     "ACTIVATIONS",
@@ -139,7 +140,6 @@ __all__ = [
     "maybe_compile",
     "next_multiple",
     "prepare_run_dir",
-    "resolve_auto_resume",
     "resolve_config",
     "task_name",
     "save_checkpoint",
@@ -147,6 +147,8 @@ __all__ = [
     "snapshot_path",
     "set_num_threads",
     "start_run",
+    "begin_run",
+    "RESUMES_FILE",
     "truncate_csv_scalars",
     "validate_config",
 ]

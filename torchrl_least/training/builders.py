@@ -491,26 +491,22 @@ def make_replay_buffer(cfg: DictConfig) -> ReplayBuffer:
 
 
 # -- logging ------------------------------------------------------------------------------------
-def make_logger(cfg: DictConfig, resume_frames: int | None = None, resume_state: dict | None = None) -> Logger | None:
+def make_logger(cfg: DictConfig, resume_state: dict | None = None) -> Logger | None:
     """A TorchRL logger writing under ``cfg.logger.log_dir``; ``None`` for ``logger.backend=none``.
 
-    ``csv`` writes ``<log_dir>/<exp_name>/scalars/<metric>.csv``; ``wandb`` writes its run under
+    It changes no file already in the run folder (:func:`prepare_run_dir` drops the CSV rows a
+    resumed run logs again, once the run has started). ``csv`` writes
+    ``<log_dir>/<exp_name>/scalars/<metric>.csv``; ``wandb`` writes its run under
     ``<log_dir>/wandb`` and, with ``logger.mode=offline``, needs no network.
 
     Args:
         cfg: the resolved config.
-        resume_frames: on resume, the checkpoint's frames: CSV rows logged after them by the
-            interrupted run are dropped, since the resumed run logs those frames again. A fresh
-            run (``None``) drops every row already in its folder.
         resume_state: on resume, what :func:`logger_state` returned when the checkpoint was
             written (the wandb run id, so the resumed run continues the same wandb run).
     """
     backend = cfg.logger.backend
     if backend in (None, "", "none"):
         return None
-    # Rows past the checkpoint (resume), or every row (a fresh start in a folder where a killed run
-    # logged before its first checkpoint), would be logged twice: drop them first.
-    truncate_csv_scalars(os.path.join(cfg.logger.log_dir, cfg.logger.exp_name), -1 if resume_frames is None else resume_frames)
     if backend == "wandb":
         offline = cfg.logger.mode == "offline"
         if offline:
@@ -533,15 +529,29 @@ def make_logger(cfg: DictConfig, resume_frames: int | None = None, resume_state:
     return get_logger(backend, logger_name=cfg.logger.log_dir, experiment_name=cfg.logger.exp_name)
 
 
-def prepare_run_dir(cfg: DictConfig) -> Path:
-    """Creates the run folder, writes the resolved config there, returns the checkpoint folder.
+def prepare_run_dir(cfg: DictConfig, resume_frames: int | None = None) -> Path:
+    """Writes the run's ``config.yaml`` and drops the CSV rows the run will log again; returns the checkpoint folder.
 
-    ``<log_dir>/config.yaml`` is the config the run really used (presets applied, nulls filled);
-    Hydra's own ``.hydra/config.yaml`` holds the unresolved one.
+    The first change a run makes to its folder: the recipes call it (through
+    :func:`~torchrl_least.training.run.begin_run`) once everything is built and restored, so a
+    start that fails earlier (a bad value, a resume that does not match, a crash while building)
+    leaves the folder as it was. ``<log_dir>/config.yaml`` is the config the run really used
+    (presets applied, nulls filled); Hydra's own ``.hydra/config.yaml`` holds the unresolved one.
+
+    Args:
+        cfg: the resolved config.
+        resume_frames: on resume, the checkpoint's frames: CSV rows logged after them by the
+            interrupted run are dropped, since the resumed run logs those frames again. A fresh
+            run (``None``) drops every row already in its folder.
     """
     log_dir = Path(cfg.logger.log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
-    OmegaConf.save(cfg, log_dir / "config.yaml")
+    tmp = log_dir / ".config.yaml.tmp"
+    OmegaConf.save(cfg, tmp)
+    os.replace(tmp, log_dir / "config.yaml")
+    # Rows past the checkpoint (resume), or every row (a fresh start in a folder where a killed run
+    # logged before its first checkpoint), would be logged twice: drop them.
+    truncate_csv_scalars(os.path.join(cfg.logger.log_dir, cfg.logger.exp_name), -1 if resume_frames is None else resume_frames)
     return log_dir / CHECKPOINT_DIR
 
 

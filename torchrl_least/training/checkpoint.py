@@ -187,6 +187,7 @@ class Checkpointer:
         self.config = config
         self.algorithm = algorithm
         self.logger = None
+        self.resume_info: tuple[int, bool] | None = None  # (frames, buffer restored) of a resume
         self.runtime = None  # a RuntimeState: the envs' and the collector's state, saved when it can be
         self._resumed: dict[str, Any] | None = None
         self.next_frames: int | None = None
@@ -230,7 +231,8 @@ class Checkpointer:
         restored last.
 
         Returns:
-            The saved counters and the checkpoint's ``extra`` dict.
+            The saved counters and the checkpoint's ``extra`` dict, with ``buffer_restored``
+            (whether the replay buffer was loaded) added.
         """
         state = load_checkpoint(path)
         if state["algorithm"] != self.algorithm:
@@ -244,7 +246,8 @@ class Checkpointer:
             )
         for name in expected:
             parts[name].load_state_dict(saved[name])
-        if state["replay_buffer"] is not None and replay_buffer is not None:
+        buffer_restored = state["replay_buffer"] is not None and replay_buffer is not None
+        if buffer_restored:
             buffer_state = dict(state["replay_buffer"])
             # An empty LazyTensorStorage adopts the loaded tensors as they are (here: on the CPU).
             device = getattr(replay_buffer.storage, "device", None)
@@ -255,7 +258,7 @@ class Checkpointer:
         counters = Counters(**state["counters"])
         self._schedule_after(counters.frames)
         self._resumed = {"runtime": state.get("runtime"), "rng": state["rng"], "state_dicts": saved}
-        return counters, state["extra"]
+        return counters, {**state["extra"], "buffer_restored": buffer_restored}
 
     def attach_runtime(self, runtime, parts: dict[str, Any]) -> bool:
         """Saves ``runtime`` (a :class:`~torchrl_least.training.env_state.RuntimeState`) from now on; on a

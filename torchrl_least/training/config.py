@@ -2,9 +2,12 @@
 
 :func:`resolve_config` is the first line of every recipe. It
 
-1. on ``resume=<dir>``, takes the config saved in the run's latest checkpoint and applies only
-   the keys given on this command line (so ``resume=DIR collector.total_frames=2000000``
-   extends a run, and a plain ``resume=DIR`` continues it as it was);
+1. on ``resume=auto`` with a checkpoint in the run folder, or ``resume=<dir>``, checks that the
+   request is that run (:mod:`torchrl_least.training.resume`: a mismatch in a key that defines
+   the run is an error listing every such key, raised before anything on disk changes), then
+   takes the checkpoint's config with the keys given on this command line (so
+   ``resume=DIR collector.total_frames=2000000`` extends a run, and a plain ``resume=DIR``
+   continues it as it was);
 2. otherwise applies the backbone preset ``preset=`` (:data:`~torchrl_least.training.BACKBONE_PRESETS`)
    to every key the command line did not set;
 3. fills the ``null`` task-dependent keys from the task's preset
@@ -25,7 +28,6 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_least.functional import CLIP_MODES, check_omega_band
-from torchrl_least.training.checkpoint import find_checkpoint, load_checkpoint
 from torchrl_least.training.presets import (
     ALGORITHMS,
     BACKBONE_PRESETS,
@@ -33,12 +35,13 @@ from torchrl_least.training.presets import (
     PAPER_BUDGET,
     task_preset,
 )
+from torchrl_least.training.resume import ResumeMismatch, RunFinished, resolve_resume
 
 __all__ = [
+    "ResumeMismatch",
     "RunFinished",
     "command_line_overrides",
     "overridden_keys",
-    "resolve_auto_resume",
     "resolve_config",
     "task_name",
     "validate_config",
@@ -81,51 +84,6 @@ def _hydra_output_dir() -> str | None:
     return HydraConfig.get().runtime.output_dir if HydraConfig.initialized() else None
 
 
-class RunFinished(Exception):
-    """``resume=auto`` found the run folder's run already at ``collector.total_frames``: nothing to do.
-
-    The recipes catch it and exit with success, so that a restarted sweep (a SLURM array run
-    again, a requeued job that had in fact finished) skips its finished jobs.
-    """
-
-
-def resolve_auto_resume(cfg: DictConfig, explicit: Iterable[str] = ()) -> None:
-    """Turns ``resume=auto`` into the run folder (it holds a checkpoint) or ``None`` (a fresh run).
-
-    The run folder is ``logger.log_dir``, or Hydra's output folder when that is ``null``: a
-    multirun job's folder is the same each time the job is launched, so a preempted or killed
-    job that is started again continues from its own latest checkpoint with no ``resume=``.
-
-    Args:
-        cfg: the composed config, changed in place.
-        explicit: the keys given on the command line (a ``collector.total_frames`` there may
-            extend a finished run).
-
-    Raises:
-        RunFinished: the folder's latest checkpoint is already at ``collector.total_frames``
-            (and the command line does not extend the budget).
-    """
-    if cfg.get("resume") != "auto":
-        return
-    run_dir = cfg.logger.get("log_dir") or _hydra_output_dir()
-    cfg.resume = None
-    if run_dir is None:
-        return
-    run_dir = os.path.abspath(os.path.expanduser(run_dir))
-    try:
-        checkpoint = find_checkpoint(run_dir)
-    except ValueError:
-        return  # no checkpoint yet: a fresh run
-    saved = load_checkpoint(checkpoint, mmap=True)
-    frames, total = saved["counters"]["frames"], saved["config"]["collector"]["total_frames"]
-    if "collector.total_frames" in set(explicit):
-        total = cfg.collector.total_frames
-    if frames >= total:
-        raise RunFinished(f"resume=auto: {run_dir} already finished ({frames} of {total} frames); nothing to do")
-    log.info("resume=auto: %s holds a checkpoint at %d frames; continuing that run", run_dir, frames)
-    cfg.resume = run_dir
-
-
 def resolve_config(cfg: DictConfig, algorithm: str, overrides: Sequence[str] | None = None) -> DictConfig:
     """The run's final config: presets applied, ``null`` keys filled, checked.
 
@@ -144,22 +102,10 @@ def resolve_config(cfg: DictConfig, algorithm: str, overrides: Sequence[str] | N
     if algorithm not in ALGORITHMS:
         raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
     explicit = overridden_keys(command_line_overrides() if overrides is None else overrides)
-    resumed_frames = None
     cfg = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
-    resolve_auto_resume(cfg, explicit)
-    if cfg.get("resume"):
-        checkpoint = find_checkpoint(cfg.resume)
-        saved = load_checkpoint(checkpoint, mmap=True)
-        if saved["algorithm"] != algorithm:
-            raise ValueError(f"resume: {str(checkpoint)!r} is a {saved['algorithm']} run, not {algorithm}")
-        resumed = OmegaConf.create(saved["config"])
-        for key in sorted(explicit - {"resume"}):
-            OmegaConf.update(resumed, key, OmegaConf.select(cfg, key), force_add=True)
-        resumed.resume = str(checkpoint)
-        cfg = resumed
-        resumed_frames = saved["counters"]["frames"]
-    else:
-        preset = cfg.get("preset", "sota")
+
+    def resolve_fresh(fresh: DictConfig) -> DictConfig:
+        preset = fresh.get("preset", "sota")
         if preset not in BACKBONE_PRESETS:
             raise ValueError(f"preset: must be one of {sorted(BACKBONE_PRESETS)}, got {preset!r}")
         if algorithm not in BACKBONE_PRESETS[preset]:
@@ -167,14 +113,19 @@ def resolve_config(cfg: DictConfig, algorithm: str, overrides: Sequence[str] | N
             raise ValueError(f"preset: {preset!r} is not an option of {algorithm}; valid presets are {valid}")
         for key, value in BACKBONE_PRESETS[preset][algorithm].items():
             if key not in explicit:
-                OmegaConf.update(cfg, key, value, force_add=True)
+                OmegaConf.update(fresh, key, value, force_add=True)
+        _fill_task_defaults(fresh, algorithm)
+        validate_config(fresh, algorithm)
+        return fresh
+
+    # The check against a checkpoint comes first and writes nothing (torchrl_least.training.resume).
+    resumed = resolve_resume(cfg, algorithm, explicit, resolve_fresh, lambda saved: migrate_least_config(saved.least))
+    if resumed is None:
+        cfg.resume = None
+        return resolve_fresh(cfg)
+    cfg = resumed[0]
     _fill_task_defaults(cfg, algorithm)
     validate_config(cfg, algorithm)
-    if resumed_frames is not None and resumed_frames >= cfg.collector.total_frames:
-        raise ValueError(
-            f"resume: {cfg.resume!r} already reached collector.total_frames={cfg.collector.total_frames} "
-            f"({resumed_frames} frames); pass a larger collector.total_frames to extend the run"
-        )
     return cfg
 
 

@@ -10,6 +10,7 @@ episodes it kept: whether the cuts fall in the dead ends, and how early.
 
 Resumable: a run resumed from a checkpoint at ``N`` frames drops the rows after ``N`` (the
 interrupted run logged episodes the resumed run plays again); a fresh start removes the file.
+Both happen at the first collected batch, so a start that fails before it changes nothing.
 """
 
 from __future__ import annotations
@@ -63,13 +64,18 @@ class TrainingEpisodeLog:
         if frames_done < 0:
             raise ValueError(f"frames_done must be >= 0, got {frames_done}")
         self.path = None if log_dir is None else Path(log_dir) / TRAIN_EPISODES_FILE
-        if self.path is None or not self.path.exists():
+        self.frames_done = int(frames_done)
+        self._prepared = False  # the file is trimmed at the first update, once the run has started
+
+    def _prepare(self) -> None:
+        self._prepared = True
+        if not self.path.exists():
             return
-        if frames_done == 0:
+        if self.frames_done == 0:
             self.path.unlink()
             return
         with open(self.path, newline="") as file:
-            rows = [row for row in csv.reader(file) if row and row[0] != "frames" and int(row[0]) <= frames_done]
+            rows = [row for row in csv.reader(file) if row and row[0] != "frames" and int(row[0]) <= self.frames_done]
         tmp = self.path.with_name(f".{self.path.name}.tmp")
         with open(tmp, "w", newline="") as file:
             writer = csv.writer(file)
@@ -86,6 +92,8 @@ class TrainingEpisodeLog:
         """
         if self.path is None:
             return 0
+        if not self._prepared:
+            self._prepare()
         next_td = batch["next"]
         done = next_td["done"]
         # (envs, time) -> time-major, so rows come in the order the episodes ended

@@ -1,32 +1,37 @@
-"""The start and end of a recipe run: run folder, resume, logger, final checkpoint and summary."""
+"""The start and end of a recipe run: resume, logger, the run folder's first change, final checkpoint and summary."""
 
 from __future__ import annotations
 
 import json
 import logging
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 from torchrl.record.loggers import Logger
 
 from torchrl_least.training.builders import close_logger, make_logger, prepare_run_dir
-from torchrl_least.training.checkpoint import Checkpointer, Counters
+from torchrl_least.training.checkpoint import CHECKPOINT_DIR, Checkpointer, Counters
 from torchrl_least.training.metrics import least_counters, log_metrics
 
-__all__ = ["finish_run", "start_run"]
+__all__ = ["RESUMES_FILE", "begin_run", "finish_run", "start_run"]
 
 log = logging.getLogger("torchrl_least.training")
+
+
+RESUMES_FILE = "resumes.csv"
+"""``<log_dir>/`` file with a ``frames,buffer_restored`` row per resume of the run (none: never resumed)."""
 
 
 def start_run(
     cfg: DictConfig, algorithm: str, parts: dict[str, Any], replay_buffer=None
 ) -> tuple[Checkpointer, Counters, Logger | None]:
-    """Opens the run: its folder, its checkpointer, the resumed state if any, its logger.
+    """Opens the run: its checkpointer, the resumed state if any, its logger; changes no file in the run folder.
 
     On ``resume``, every part is loaded from the checkpoint (call this once they are all built:
-    the RNG states are restored last), and the logger continues the interrupted run (CSV rows past
-    the checkpoint dropped, the same wandb run id).
+    the RNG states are restored last), and the logger continues the interrupted run (the same
+    wandb run id). The folder itself changes only at :func:`begin_run`, once the rest is built.
 
     Args:
         cfg: the resolved config.
@@ -39,7 +44,7 @@ def start_run(
         counters (zeros for a fresh run) and the logger (``None`` for ``logger.backend=none``).
     """
     checkpointer = Checkpointer(
-        prepare_run_dir(cfg),
+        Path(cfg.logger.log_dir) / CHECKPOINT_DIR,
         cfg.checkpoint.every,
         cfg.checkpoint.keep,
         cfg.checkpoint.save_buffer,
@@ -54,10 +59,35 @@ def start_run(
             "resumed %s at %d frames; LEAST state %s",
             cfg.resume, counters.frames, json.dumps(least_counters(least) if least is not None else None),
         )
-    logger = make_logger(cfg, counters.frames if cfg.resume else None, extra.get("logger"))
+        if replay_buffer is not None and not extra["buffer_restored"]:
+            log.warning(
+                "resumed without the replay buffer (the checkpoint has none: checkpoint.save_buffer=false): "
+                "it refills from here, so the run is no longer the one an uninterrupted run would give; "
+                "the run folder's %s records it", RESUMES_FILE,
+            )
+    checkpointer.resume_info = (counters.frames, extra.get("buffer_restored")) if cfg.resume else None
+    logger = make_logger(cfg, extra.get("logger"))
     checkpointer.logger = logger
     log.info("run folder %s (%s)", cfg.logger.log_dir, "LEAST" if cfg.least.enabled else "vanilla")
     return checkpointer, counters, logger
+
+
+def begin_run(cfg: DictConfig, checkpointer: Checkpointer) -> None:
+    """The run's first change to its folder: ``config.yaml``, the CSV rows it logs again dropped, the resume noted.
+
+    Call it once everything is built and restored, just before the training loop, so that a start
+    that fails earlier leaves the folder as it was. A resumed run appends ``frames,buffer_restored``
+    to :data:`RESUMES_FILE` (the report marks a run resumed without its buffer).
+    """
+    resume = getattr(checkpointer, "resume_info", None)
+    prepare_run_dir(cfg, None if resume is None else resume[0])
+    if resume is not None:
+        path = Path(cfg.logger.log_dir) / RESUMES_FILE
+        new = not path.exists()
+        with open(path, "a") as file:
+            if new:
+                file.write("frames,buffer_restored\n")
+            file.write(f"{resume[0]},{int(bool(resume[1]))}\n")
 
 
 def finish_run(
