@@ -72,3 +72,16 @@ def test_update_device_check_plain_td3_reference_trains_and_is_td3_only():
     assert losses[-1] < losses[0]
     with pytest.raises(ValueError, match="td3 only"):
         update_device_check.time_updates("sac", "cpu", updates=1, repeats=1, variants=("plain",))
+
+
+@pytest.mark.slow
+def test_checkpoint_buffer_benchmark_round_trips_the_recipes_transition_layout(tmp_path):
+    """The layout comes from a real TD3 run (the default saves its buffer), and random transitions fill it."""
+    import checkpoint_buffer
+    import torch
+
+    layout, config = checkpoint_buffer.transition_layout("Hopper-v5", tmp_path / "layout")
+    assert layout["observation"] == ((11,), torch.float32) and layout["action"] == ((3,), torch.float32)
+    assert "next.reward" in layout and config["checkpoint"]["save_buffer"] is True  # the default
+    transitions = checkpoint_buffer.random_transitions(layout, 64)
+    assert transitions.batch_size == torch.Size([64]) and transitions["next", "done"].dtype == torch.bool
