@@ -347,3 +347,24 @@ def test_building_a_maze_leaves_no_file_in_the_temp_folder():
     env.rollout(3)  # the compiled model still works without its file
     env.close()
     assert set(glob.glob(pattern)) - before == set()
+
+
+def test_l2_score_and_the_trap_against_the_layout():
+    """The L2 score is straight-line progress; the trap is the dead end the greedy walk ends in."""
+    import numpy as np
+
+    from torchrl_least.envs import cell_center
+    from torchrl_least.envs.maze_scores import in_trap, l2_score, trap_cells
+
+    start, goal = np.array([-2.0, -2.0]), np.array([2.0, 2.0])  # the small maze's S and G centres
+    points = np.array([[2.0, 2.0], [-2.0, -2.0], [2.0, 0.0], [0.0, 0.0], [-2.0, 2.0], [5.0, -5.0]])
+    expected = 100 * np.clip(1 - np.linalg.norm(points - goal, axis=1) / np.linalg.norm(start - goal), 0, 1)
+    np.testing.assert_allclose(l2_score(points, "small"), expected)
+    assert l2_score(points, "small")[-1] == 0.0  # farther than the start: clipped at 0
+    # the pocket under the goal's wall: 60-65 on the L2 scale, the paper's "maintains a 60 score"
+    pocket = np.array([cell_center("small", cell) for cell in trap_cells("small")])
+    assert trap_cells("small") == [(3, 4), (3, 5)] and (l2_score(pocket, "small").round() == [60, 65]).all()
+    assert in_trap(pocket, "small").all() and not in_trap(np.stack([start, goal]), "small").any()
+    assert in_trap(np.zeros((3, 4, 2)), "small").shape == (3, 4)
+    with pytest.raises(ValueError, match="last dimension of size 2"):
+        l2_score([1.0, 2.0, 3.0], "small")

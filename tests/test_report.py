@@ -32,7 +32,7 @@ from torchrl_least.analysis import (
     sample_efficiency,
 )
 from torchrl_least.report import find_runs, group_runs, vanilla_of
-from torchrl_least.training import resolve_config
+from torchrl_least.training import TRAIN_EPISODES_FILE, resolve_config
 from torchrl_least.training.diagnostics import STOP_STEPS_FILE, write_stop_steps
 from torchrl_least.training.metrics import append_eval_positions
 
@@ -88,6 +88,12 @@ def write_run(folder: Path, task: str, variant: str, seed: int, scores: list[flo
     if task == "pointmaze-small" and seed == 0:
         # The small maze's goal cell is centred at (2, 2), its start at (-2, -2).
         append_eval_positions(folder / "eval_positions.csv", 4000, [[2.0, 2.0], [-2.0, -2.0]] if least else [[-2, -2]])
+        logger.log_metrics({"eval/success": 0.5 if least else 0.0}, step=4000)
+        # Training episodes: (frames, length, cut, x, y). (2, 0) and (1, 0) are the trap under the goal.
+        episodes = ([(1000, 50, 0, 2.0, 0.0), (2500, 5, 1, -1.0, -2.0), (3000, 50, 0, 2.0, 2.0), (3500, 10, 1, 1.0, 0.0)]
+                    if least else [(1000, 50, 0, 2.0, 0.0), (2000, 50, 0, 2.1, 0.2), (3000, 50, 0, 1.9, -0.1)])
+        (folder / TRAIN_EPISODES_FILE).write_text("frames,env,length,return,cut,terminated,x,y\n" + "".join(
+            f"{frames},0,{length},-1.0,{cut},0,{x},{y}\n" for frames, length, cut, x, y in episodes))
         if variant != "q_only":
             q, td_error = ([0, 0, 0, 10], [0, 0, 10, 10]) if least else ([0, 1, 2, 3], [0, 0, 0, 20])
             np.savez(folder / "least_snapshot_1000.npz", q=np.float32(q), td_error=np.float32(td_error),
@@ -130,7 +136,8 @@ def test_report_command_writes_the_figures_and_the_known_numbers(runs_dir, tmp_p
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert f"wrote {out / 'report.md'}" in proc.stdout
     figures = ["learning_curves", "sample_efficiency", "final_scores", "noise_schedule", "least_stats",
-               "cut_steps", "shadow_returns", "replay_quadrants", "maze_heatmaps", "critic_fau"]
+               "cut_steps", "shadow_returns", "replay_quadrants", "maze_heatmaps", "critic_fau",
+               "maze_end_positions", "maze_cuts", "maze_cuts_over_time"]
     for name in figures:
         assert (out / f"{name}.png").read_bytes()[:8] == PNG, name
         assert f"figure {out / name}.png" in proc.stdout
@@ -148,6 +155,9 @@ def test_report_command_writes_the_figures_and_the_known_numbers(runs_dir, tmp_p
     assert "| pointmaze-small | SAC+LEAST | 1,000 | 1 | SAC+LEAST | 0.5 | 0.25 | 0 | 0.25 |" in report
     assert "| pointmaze-small | SAC | 1,000 | 1 | SAC+LEAST | 0.75 | 0 | 0 | 0.25 |" in report
     assert "| pointmaze-small | SAC+LEAST | 1 | 2 | 50.0% |" in report  # half the episodes ended in the goal cell
+    # The maze section: success, path and L2 scores of the final evaluation, the trap, the training ends
+    assert "| pointmaze-small | SAC+LEAST | 0, 1 | 50.0 | 50.0 | 50.0 | 0.0 | 50.0 |" in report
+    assert "| pointmaze-small | SAC | 0, 1 | 0.0 | 0.0 | 0.0 | 0.0 | 100.0 |" in report
     assert "| 0 | 0.2 | 10 | 5 | 0.0013 | 0.1000 | 0.1987 |" in report  # SAC's σ(β)
     assert "| pointmaze-small | SAC | 2 | 0.5 | 0.35 |" in report  # FAU, first and last
     # What LEAST cut: cut share = mean of the windows from start (2000) on, 0.25·{1, 2, 3}; median cut step

@@ -38,6 +38,7 @@ from torchrl_least.report.sections import (
     learning_curves_section,
     least_stats_section,
     maze_heatmaps_section,
+    maze_section,
     noise_schedule_section,
     quadrants_section,
     sample_efficiency_section,
@@ -107,6 +108,7 @@ def write_report(
     lines += cut_diagnostics_section(groups, out)
     lines += quadrants_section(groups, out, snapshot_frame)
     lines += maze_heatmaps_section(groups, out)
+    lines += maze_section(groups, out)
     lines += fau_section(groups, out)
     lines += ["## Notes", "",
               "- Groups: runs with the same algorithm, task and `least.enabled`, and the same value of every "

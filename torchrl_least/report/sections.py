@@ -22,14 +22,14 @@ from torchrl_least.analysis import (
     normalize_scores,
     plot_curve_grid,
     quadrant_fractions,
-    read_eval_positions,
     read_snapshot,
     sample_efficiency,
     save_figure,
 )
+from torchrl_least.report.maze import MAZE_FIGURES, maze_heatmaps_section, maze_section  # noqa: F401
 from torchrl_least.report.runs import Group, Run, by_task, final_score, score_metric, show_value, vanilla_of
 from torchrl_least.training.diagnostics import STOP_STEPS_FILE, read_stop_steps
-from torchrl_least.training.metrics import EVAL_POSITIONS_FILE, SNAPSHOT_GLOB, histogram_median
+from torchrl_least.training.metrics import SNAPSHOT_GLOB, histogram_median
 
 __all__ = [
     "FIGURES",
@@ -39,6 +39,7 @@ __all__ = [
     "learning_curves_section",
     "least_stats_section",
     "maze_heatmaps_section",
+    "maze_section",
     "noise_schedule_section",
     "quadrants_section",
     "sample_efficiency_section",
@@ -46,7 +47,7 @@ __all__ = [
 ]
 
 FIGURES = ("learning_curves", "sample_efficiency", "final_scores", "noise_schedule", "least_stats",
-           "cut_steps", "shadow_returns", "replay_quadrants", "maze_heatmaps", "critic_fau")
+           "cut_steps", "shadow_returns", "replay_quadrants", "critic_fau", *MAZE_FIGURES)
 """The PNGs the sections may write (``<name>.png`` in the output folder)."""
 
 
@@ -582,65 +583,6 @@ def _plot_quadrants(panels, path: Path, max_points: int = 20_000) -> Path:
         ax.set_title(f"{task}: {label}", fontsize=9)
         ax.set_xlabel("Q̂")
         ax.set_ylabel("TD error")
-    fig.tight_layout()
-    return save_figure(fig, path)
-
-
-def maze_heatmaps_section(groups: Sequence[Group], out: Path) -> list[str]:
-    """2-D histograms of the final (x, y) of the mazes' evaluation episodes, walls drawn, per group."""
-    lines = ["## PointMaze final positions", ""]
-    panels, rows = [], []
-    for group in groups:
-        if not group.task.startswith("pointmaze-"):
-            continue
-        files = [run.path / EVAL_POSITIONS_FILE for run in group.runs if (run.path / EVAL_POSITIONS_FILE).exists()]
-        if not files:
-            continue
-        positions = np.concatenate([read_eval_positions(path) for path in files])
-        size = group.task.removeprefix("pointmaze-")
-        panels.append((group, size, positions[:, 2:]))
-        rows.append([group.task, group.label, len(files), len(positions), f"{100 * _in_goal(size, positions[:, 2:]):.1f}%"])
-    if not panels:
-        return lines + ["No `eval_positions.csv` found (maze runs write it at each evaluation).", ""]
-    _plot_heatmaps(panels, out / "maze_heatmaps.png")
-    lines += ["Where the evaluation episodes ended: the final (x, y) of every evaluation episode over "
-              "training, all seeds pooled (walls in grey, S start, G goal).", "", "![maze heatmaps](maze_heatmaps.png)", ""]
-    return lines + table(["task", "group", "seeds", "episodes", "ended in the goal cell"], rows) + [""]
-
-
-def _in_goal(size: str, xy: np.ndarray) -> float:
-    from torchrl_least.envs import find_cell, position_to_cell
-
-    goal = np.array(find_cell(size, "g"))
-    return float((position_to_cell(size, xy) == goal).all(-1).mean()) if len(xy) else math.nan
-
-
-def _plot_heatmaps(panels, path: Path) -> Path:
-    from matplotlib.patches import Rectangle
-
-    from torchrl_least.envs import DEAD_END_MAZES, cell_center, find_cell
-
-    plt = get_pyplot()
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.0 * len(panels), 4.0), squeeze=False)
-    for ax, (group, size, xy) in zip(axes[0], panels):
-        maze = DEAD_END_MAZES[size]
-        rows, cols = len(maze), len(maze[0])
-        extent = [-cols / 2, cols / 2, -rows / 2, rows / 2]
-        counts, _, _ = np.histogram2d(xy[:, 0], xy[:, 1], bins=[cols * 4, rows * 4], range=[extent[:2], extent[2:]])
-        ax.imshow(np.ma.masked_equal(counts.T, 0), origin="lower", extent=extent, cmap="viridis", aspect="equal")
-        for i, row in enumerate(maze):
-            for j, cell in enumerate(row):
-                if cell == 1:
-                    x, y = cell_center(size, (i, j))
-                    ax.add_patch(Rectangle((x - 0.5, y - 0.5), 1, 1, color="0.6"))
-        for code, text in (("r", "S"), ("g", "G")):
-            x, y = cell_center(size, find_cell(size, code))
-            ax.text(x, y, text, ha="center", va="center", color="red", fontsize=11, weight="bold")
-        ax.set_xlim(extent[:2])
-        ax.set_ylim(extent[2:])
-        ax.set_title(f"{group.task}: {group.label} ({len(xy)} episodes)", fontsize=9)
-        ax.set_xticks([])
-        ax.set_yticks([])
     fig.tight_layout()
     return save_figure(fig, path)
 
