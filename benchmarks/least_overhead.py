@@ -11,7 +11,7 @@ Measures, on this machine:
 4. what a late-start hook could save (issue 12, item 3) in a default 1M-frame TD3 run
    (``start_frames`` 600k, ``max_episodes`` M = 300, L = 1000, one env): the hook's cost per
    call times the frames before ``start_frames − (M + 1) · L``, the earliest start whose output
-   can still reach the sets by the issue's count. Under DESIGN §3's fill rule no start is
+   can still reach the sets by the issue's count. Under docs/design.md §3's fill rule no start is
    exact (a fill is a column minimum over the stored rows, fills included, so it can carry a
    value pushed any number of episodes earlier); filling from real values only would bound it
    at ``(2M + 1) · L`` frames, which is past the start of such a run.

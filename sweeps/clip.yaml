@@ -1,4 +1,4 @@
-# Ablation: the bound of the stop threshold, least.clip: the band (default, DESIGN §3: ω clipped to [0.25, 0.75]) vs the
+# Ablation: the bound of the stop threshold, least.clip: the band (default, docs/design.md §3: ω clipped to [0.25, 0.75]) vs the
 # first version's column clip (τ clipped to the step's [min, max] of B_Q), which cut every episode within a few steps
 # on this project's Hopper and maze runs (results/README.md).
 #   wandb sweep sweeps/clip.yaml     # prints the sweep id

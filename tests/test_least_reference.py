@@ -1,4 +1,4 @@
-"""LEAST's decisions equal an independent NumPy reference of DESIGN §3 on random streams.
+"""LEAST's decisions equal an independent NumPy reference of docs/design.md §3 on random streams.
 
 The transform is driven step by step through its ``_step`` / ``_reset`` hooks with
 hand-built tensordicts (a batch of envs with random terminations, a time limit, partial
@@ -21,7 +21,7 @@ L = 20  # max_episode_steps
 
 
 class NumpyLEAST:
-    """A plain re-implementation of DESIGN §3, one env at a time, in float32."""
+    """A plain re-implementation of docs/design.md §3, one env at a time, in float32."""
 
     def __init__(self, *, start_frames, init_episodes, max_episodes, omega_scale, statistic,
                  use_td_weight, clip, entropy_gamma, entropy_every, resize_step,
@@ -58,7 +58,7 @@ class NumpyLEAST:
         if self.use_td_weight:
             td_center = self._center(td_active[:, step])
             omega = np.float32(self.omega_scale) * td_center / np.maximum(td, np.float32(1e-8))
-            if self.clip == "band":  # DESIGN §3 step 4: ω clipped to the band, then Eq. 2
+            if self.clip == "band":  # docs/design.md §3 step 4: ω clipped to the band, then Eq. 2
                 omega = np.float32(min(max(omega, self.omega_band[0]), self.omega_band[1]))
             tau = omega * eps if eps >= 0 else eps / omega
         else:
@@ -249,13 +249,13 @@ def test_entropy_rule_resizes_the_active_set_both_ways():
     # alternate calm and noisy phases so the entropy crosses the baseline both ways
     q[300:700] *= 8.0
     q[1000:] = np.round(q[1000:])
-    original = transform._update_active_size
+    original = transform.rule.update_active_size
 
     def spy():
         original()
         sizes.append(transform.reflection_set.active_size)
 
-    transform._update_active_size = spy
+    transform.rule.update_active_size = spy
     out = drive(transform, reference, q, td, terminate)
     np.testing.assert_array_equal(out["stop"], out["ref_stop"])
     assert max(sizes) > config["init_episodes"]

@@ -4,6 +4,7 @@ from torchrl_least import functional
 from torchrl_least.keys import LEAST_KEYS, LeastKeys
 from torchrl_least.modules import AdaptiveGaussianNoise, LEASTValueHook
 from torchrl_least.reflection_set import ColumnStatistics, ReflectionSet
+from torchrl_least.stop_rule import StopRule
 from torchrl_least.transforms import LEAST
 
 __all__ = [
@@ -14,6 +15,7 @@ __all__ = [
     "LEASTValueHook",
     "LeastKeys",
     "ReflectionSet",
+    "StopRule",
     "functional",
 ]
 

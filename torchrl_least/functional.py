@@ -40,7 +40,7 @@ STATISTICS = ("median", "mean")
 """The column statistics LEAST can center its thresholds on."""
 
 CLIP_MODES = ("band", "column", "none")
-"""How the stop threshold is bounded (DESIGN §3 step 4): ``"band"`` clips ω to ``omega_band``
+"""How the stop threshold is bounded (docs/design.md §3 step 4): ``"band"`` clips ω to ``omega_band``
 before Eq. 2 (the default), ``"column"`` clips τ to the step's ``[min, max]`` of ``B_Q`` (the
 first version's rule, kept as an ablation), ``"none"`` leaves Eq. 2 unbounded."""
 
@@ -103,7 +103,7 @@ def check_omega_band(omega_band, name: str = "omega_band") -> tuple[float, float
 
 
 def clip_omega(omega, omega_band=DEFAULT_OMEGA_BAND) -> np.ndarray:
-    """ω̃ = ω clipped to ``omega_band``: the band of DESIGN §3 (NaN stays NaN).
+    """ω̃ = ω clipped to ``omega_band``: the band of docs/design.md §3 (NaN stays NaN).
 
     Through Eq. 2 this bounds τ to ``[low·ε, high·ε]`` when ``ε ≥ 0`` and to
     ``[ε/low, ε/high]`` when ``ε < 0``: a cut always needs Q̂ below the step's center by
@@ -122,7 +122,7 @@ def stop_threshold(q_center, omega=None, q_min=None, q_max=None, omega_band=None
     """τ_i of Eq. 2: ``ω̃·ε`` if ``ε ≥ 0`` else ``ε/ω̃``, optionally clipped to ``[q_min, q_max]``.
 
     ``ω̃`` is ``omega`` clipped to ``omega_band`` (the default ``clip="band"`` rule of
-    DESIGN §3), or ``omega`` itself when ``omega_band`` is ``None``. With ``omega=None``
+    docs/design.md §3), or ``omega`` itself when ``omega_band`` is ``None``. With ``omega=None``
     this is the Q-only rule of Eq. 1 (τ = ε; no band). ``q_min`` / ``q_max`` clip τ to the
     column's range (``clip="column"``, the first version's rule); leave them out to
     disable it. NaN anywhere gives NaN: no threshold.
@@ -169,7 +169,7 @@ def rule_threshold(
     clip: str = "band",
     omega_band=DEFAULT_OMEGA_BAND,
 ) -> np.ndarray:
-    """τ of LEAST's whole rule (DESIGN §3) from a step's column statistics and its TD error.
+    """τ of LEAST's whole rule (docs/design.md §3) from a step's column statistics and its TD error.
 
     The one place the options meet: ``use_td_weight=False`` is Eq. 1 (τ = ε, no ω and so no
     band, though ``clip="column"`` still bounds it), otherwise Eq. 2 with ω from

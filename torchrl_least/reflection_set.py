@@ -34,7 +34,7 @@ class ReflectionSet(nn.Module):
     between ``init_episodes`` and ``max_episodes`` with the entropy rule of §3.2.3
     (:meth:`resize`, driven by :class:`~torchrl_least.LEAST`).
 
-    Fill rule (footnote of Eq. 1, resolved in DESIGN §3): positions after an episode's
+    Fill rule (footnote of Eq. 1, resolved in docs/design.md §3): positions after an episode's
     end are filled in ``B_Q`` with the column minimum over the stored episodes (and the
     episodes pushed with it) at that step, so an episode cut early lowers, never raises,
     later thresholds. In ``B_G`` they stay NaN and the median ignores them. A step no

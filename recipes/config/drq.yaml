@@ -60,7 +60,7 @@ noise:                           # exploration: DrQ-v2's scheduled std without L
   temperature: 10.0              # slope of sigma in the stop rate
   offset: 5.0                    # stop rate = offset / temperature gives sigma_max / 2
 
-least:                           # overrides of config/least/default.yaml for DMC (DESIGN section 4)
+least:                           # overrides of config/least/default.yaml for DMC (docs/design.md §4)
   init_episodes: 250             # K for image tasks
   entropy_gamma: 0.1             # gamma of the entropy-aware resizing for DrQ-v2
   start_frames: null             # env frames before LEAST may cut; null: 0.4 of collector.total_frames (0.4M of 1M)

@@ -13,7 +13,7 @@ Two differences from the official DrQ-v2 configs, where the paper's table is fol
 decay the std over 100k steps, not 500k; and its humanoid configs also use lr 8e-5 (its
 quadruped-run config keeps 1e-4). Quadruped tasks render from camera 2, as DrQ-v2 does.
 
-LEAST on DMC (DESIGN §4): start at 0.4M of a 1M-frame budget, K = 250, ω scale 0.5, γ_H = 0.1.
+LEAST on DMC (docs/design.md §4): start at 0.4M of a 1M-frame budget, K = 250, ω scale 0.5, γ_H = 0.1.
 A DMC episode is 1000 env frames like a MuJoCo one, so the MuJoCo/TD3 early step and window carry
 over in frames: ``e`` = half an episode (500 frames = 250 agent steps at action repeat 2), ``m`` =
 50 episodes.

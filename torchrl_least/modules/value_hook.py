@@ -26,7 +26,7 @@ class LEASTValueHook(TensorDictModuleBase):
 
     ``Q̂ = reduce_j Q_θj(s, a)`` and
     ``G = |r + γ (1 − terminated) reduce_j Q_θ̄j(s', π(s')) − Q̂|`` with target critics
-    θ̄ (DESIGN §3, items 1–2): G is the magnitude of the TD loss' gradient with respect
+    θ̄ (docs/design.md §3, items 1–2): G is the magnitude of the TD loss' gradient with respect
     to Q, the paper's "learning potential". ``reduce`` is ``min`` (clipped double-Q)
     or ``mean`` (REDQ's ensemble option). π runs under ``exploration_type`` (the
     deterministic mode by default), without TD3's target smoothing noise and without

@@ -3,7 +3,7 @@
 Two kinds of preset fill a recipe's config (see :func:`torchrl_least.training.resolve_config`):
 
 - :data:`ENV_PRESETS`, one per ``env.name``: the time limit, the discount, the replay size and
-  LEAST's per-task start and loss-ratio scale (Appendix B of the paper, DESIGN §4). They fill the
+  LEAST's per-task start and loss-ratio scale (Appendix B of the paper, docs/design.md §4). They fill the
   config keys left ``null``.
 - :data:`BACKBONE_PRESETS`, selected by ``preset=``: ``sota`` (TorchRL's SOTA recipe defaults,
   what the yaml files hold), ``paper`` (the paper's Tables tab.1-tab.4) and ``droq`` (SAC with
@@ -13,10 +13,10 @@ Two kinds of preset fill a recipe's config (see :func:`torchrl_least.training.re
 Reading of the paper where it is ambiguous, written down once here:
 
 - "ω is 0.5 for all tasks, but 0.7 for Humanoid and 0.6 for HalfCheetah in SAC": Humanoid 0.7
-  for SAC and REDQ (DESIGN §4 puts it in the SAC / REDQ column), HalfCheetah 0.6 for SAC only,
+  for SAC and REDQ (docs/design.md §4 puts it in the SAC / REDQ column), HalfCheetah 0.6 for SAC only,
   TD3 0.5 everywhere.
 - Start times are for a 1M-frame budget. For other budgets the start keeps its fraction of the
-  budget (DESIGN §4: "short CPU budgets scale start_frames").
+  budget (docs/design.md §4: "short CPU budgets scale start_frames").
 - The early-stop step ``e`` (500 for TD3, 400 for SAC at ``L = 1000``) is kept as a fraction of
   the episode length, so shorter episodes (the mazes, a smoke test) get a proportional ``e``.
 - The paper gives no LEAST start for the mazes: they take the algorithm's generic MuJoCo start

@@ -156,22 +156,10 @@ def resolve_resume(
         ValueError: a checkpoint of another algorithm, or a budget not above the frames done.
     """
     mode = cfg.get("resume")
-    if not mode:
+    found = _checkpoint_of(cfg, mode) if mode else None
+    if found is None:
         return None
-    if mode == "auto":
-        from torchrl_least.training.config import _hydra_output_dir
-
-        run_dir = cfg.logger.get("log_dir") or _hydra_output_dir()
-        if run_dir is None:
-            return None
-        run_dir = os.path.abspath(os.path.expanduser(run_dir))
-        try:
-            checkpoint = find_checkpoint(run_dir)
-        except ValueError:
-            return None  # no checkpoint yet: a fresh run
-    else:
-        checkpoint = find_checkpoint(mode)
-        run_dir = None
+    checkpoint, run_dir = found
     saved = load_checkpoint(checkpoint, mmap=True)
     if saved["algorithm"] != algorithm:
         raise ValueError(f"resume: {str(checkpoint)!r} is a {saved['algorithm']} run, not {algorithm}")
@@ -217,6 +205,28 @@ def resolve_resume(
     if run_dir is not None:
         resumed.logger.log_dir = run_dir  # the folder it was found in (a saved relative path may point elsewhere)
     resumed.resume = str(checkpoint)
+    _log_differences(differences, old_total, new_total)
+    log.info("resume=%s: %s holds a checkpoint at %d frames; continuing that run", mode, folder, frames)
+    return resumed, frames
+
+
+def _checkpoint_of(cfg: DictConfig, mode: str) -> tuple[Path, str | None] | None:
+    """``(checkpoint, run folder for auto)`` that ``resume=mode`` points at; ``None``: a fresh run."""
+    if mode != "auto":
+        return find_checkpoint(mode), None
+    from torchrl_least.training.config import _hydra_output_dir
+
+    run_dir = cfg.logger.get("log_dir") or _hydra_output_dir()
+    if run_dir is None:
+        return None
+    run_dir = os.path.abspath(os.path.expanduser(run_dir))
+    try:
+        return find_checkpoint(run_dir), run_dir
+    except ValueError:
+        return None  # no checkpoint yet: a fresh run
+
+
+def _log_differences(differences: Mapping[str, dict], old_total: int, new_total: int) -> None:
     if differences["budget"]:
         log.info("resume: collector.total_frames %d → %d: %s the run", old_total, new_total,
                  "extending" if new_total > old_total else "shortening")
@@ -226,5 +236,3 @@ def resolve_resume(
     if differences["warned"]:
         log.warning("resume: these keys compute the run another way than the checkpoint's; the resumed numbers "
                     "may differ from an uninterrupted run in the last bits:\n%s", _listing(differences["warned"]))
-    log.info("resume=%s: %s holds a checkpoint at %d frames; continuing that run", mode, folder, frames)
-    return resumed, frames

@@ -1,5 +1,5 @@
 # LEAST ("learn to stop", ICML 2025): shared by the TD3, SAC and REDQ recipes.
-# Defaults are the paper's (Appendix B, DESIGN §4). A `null` is filled per task and algorithm from
+# Defaults are the paper's (Appendix B, docs/design.md §4). A `null` is filled per task and algorithm from
 # torchrl_least/training/presets.py, unless given on the command line.
 enabled: true            # false: the vanilla algorithm from the same script (no transform, noise at σ*)
 start_frames: null       # frames before LEAST may cut; null: the paper's start for the task, kept as a
@@ -9,7 +9,7 @@ max_episodes: null       # capacity of the reflection sets (largest active size)
 omega_scale: null        # scale of the loss ratio ω; null: the task's (0.5; SAC/REDQ Humanoid 0.7, SAC HalfCheetah 0.6)
 statistic: median        # ε and the TD-error centre: median (paper) or mean (ablation of Fig. q_line)
 use_td_weight: true      # weight ε by ω = omega_scale · median(B_G) / G (Eq. 2); false: Q-only rule τ = ε (Eq. 1)
-clip: band               # bound of τ (DESIGN §3): band clips ω to omega_band, so τ ∈ [0.25 ε, 0.75 ε] (ε < 0:
+clip: band               # bound of τ (docs/design.md §3): band clips ω to omega_band, so τ ∈ [0.25 ε, 0.75 ε] (ε < 0:
                          # [ε/0.25, ε/0.75]); column clips τ to the step's [min, max] of B_Q (the first version's
                          # rule, an ablation); none leaves Eq. 2 unbounded
 omega_band: [0.25, 0.75] # (low, high) of the band, 0 < low <= high (Appendix B's 0.25 / 0.75 × median Q)
