@@ -34,6 +34,7 @@ from torchrl_least.drqv2.builders import (
 )
 from torchrl_least.drqv2.config import ALGORITHM, resolve_drq_config
 from torchrl_least.drqv2.envs import setup_rendering
+from torchrl_least.drqv2.hook import make_drqv2_value_hook
 from torchrl_least.training import (
     BatchMetrics,
     LeastRunFiles,
@@ -94,7 +95,7 @@ def main(cfg: DictConfig) -> None:
     checkpointer, counters, logger = start_run(cfg, ALGORITHM, parts, replay_buffer)
     collector = make_collector(cfg, train_env, policy, frames_done=counters.frames)
     # LEAST: Q̂ and TD error of the last collected transitions, saved at logger.snapshot_frames (vanilla too)
-    snapshots = make_replay_snapshot(cfg, least, agent.loss, counters.frames)
+    snapshots = make_replay_snapshot(cfg, least, agent.loss, counters.frames, make_hook=make_drqv2_value_hook)
     # LEAST: the cut-step histogram and the reflection set at LEAST's start, beside the logs
     least_files = LeastRunFiles(least, cfg.logger.log_dir)
 

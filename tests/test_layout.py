@@ -22,10 +22,9 @@ MODULE_LINES, CLASS_LINES, FUNCTION_LINES = 400, 300, 80
 OVERSIZED_MODULES = {
     "analysis.py": 684,
     "envs/pointmaze.py": 449,
-    "report/sections.py": 610,
+    "report/sections.py": 611,
     "training/builders.py": 594,
     "training/config.py": 416,
-    "training/metrics.py": 698,
 }
 OVERSIZED_FUNCTIONS = {("training/config.py", "validate_config"): 122}
 

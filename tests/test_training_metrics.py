@@ -205,7 +205,10 @@ def test_drqv2_fau_counts_q1_of_the_encoded_pixels_and_its_snapshot_hook(tmp_pat
 
     cfg = OmegaConf.create({"logger": {"snapshot_frames": [12], "log_dir": str(tmp_path)},
                             "least": {"q_reduction": "min"}, "replay_buffer": {"size": 1000}})
-    snapshots = make_replay_snapshot(cfg, None, loss)  # a vanilla DrQ-v2 run: the encoded value hook
+    from torchrl_least.drqv2.hook import make_drqv2_value_hook
+
+    # a vanilla DrQ-v2 run: the encoded value hook
+    snapshots = make_replay_snapshot(cfg, None, loss, make_hook=make_drqv2_value_hook)
     assert snapshots.capacity == 1000
     snapshots.update(batch, 12)
     saved = read_snapshot(tmp_path / "least_snapshot_12.npz")

@@ -228,9 +228,9 @@ def evaluate(env: EnvBase, actor, episodes: int, max_steps: int, shadow: LEAST |
     ``eval/episode_return`` is DMC's episode reward (summed over the repeated frames, up to 1000).
     With ``shadow``, a shadow view of the training LEAST, every episode is judged with the
     training rule (:meth:`~torchrl_least.LEAST.judge`) and the would-cut metrics of
-    :func:`torchrl_least.training.metrics.shadow_metrics` are added.
+    :func:`torchrl_least.training.evaluation.shadow_metrics` are added.
     """
-    from torchrl_least.training.metrics import first_would_stop_step, shadow_metrics
+    from torchrl_least.training.evaluation import first_would_stop_step, shadow_metrics
 
     start = time.perf_counter()
     returns, lengths, first_would_stop = [], [], []

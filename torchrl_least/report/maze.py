@@ -24,7 +24,7 @@ import numpy as np
 from torchrl_least.analysis import get_pyplot, read_eval_positions, save_figure
 from torchrl_least.report.runs import Group, Run
 from torchrl_least.training.episode_log import read_train_episodes
-from torchrl_least.training.metrics import EVAL_POSITIONS_FILE
+from torchrl_least.training.evaluation import EVAL_POSITIONS_FILE
 
 __all__ = ["LAST_TRAINING_EPISODES", "MAZE_FIGURES", "maze_heatmaps_section", "maze_section"]
 

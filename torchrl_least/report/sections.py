@@ -28,8 +28,9 @@ from torchrl_least.analysis import (
 )
 from torchrl_least.report.maze import MAZE_FIGURES, maze_heatmaps_section, maze_section  # noqa: F401
 from torchrl_least.report.runs import Group, Run, by_task, final_score, score_metric, show_value, vanilla_of
+from torchrl_least.training.batch_metrics import histogram_median
 from torchrl_least.training.diagnostics import STOP_STEPS_FILE, read_stop_steps
-from torchrl_least.training.metrics import SNAPSHOT_GLOB, histogram_median
+from torchrl_least.training.snapshots import SNAPSHOT_GLOB
 
 __all__ = [
     "FIGURES",

@@ -4,6 +4,15 @@ The recipes themselves hold only what is algorithm-specific (networks, loss, upd
 training loop; everything they share lives here, so the TD3, SAC and REDQ scripts never drift apart.
 """
 
+from torchrl_least.fau import critic_fau, fraction_active_units
+from torchrl_least.training.batch_metrics import (
+    BatchMetrics,
+    LossMeter,
+    Throughput,
+    least_counters,
+    log_metrics,
+    next_multiple,
+)
 from torchrl_least.training.builders import (
     ACTIVATIONS,
     OBSERVATION_KEY,
@@ -55,21 +64,7 @@ from torchrl_least.training.diagnostics import (
 )
 from torchrl_least.training.env_state import RuntimeState
 from torchrl_least.training.episode_log import TRAIN_EPISODES_FILE, TrainingEpisodeLog, read_train_episodes
-from torchrl_least.training.metrics import (
-    EVAL_POSITIONS_FILE,
-    BatchMetrics,
-    LossMeter,
-    ReplaySnapshot,
-    Throughput,
-    critic_fau,
-    evaluate,
-    fraction_active_units,
-    least_counters,
-    log_metrics,
-    make_replay_snapshot,
-    next_multiple,
-    snapshot_path,
-)
+from torchrl_least.training.evaluation import EVAL_POSITIONS_FILE, evaluate
 from torchrl_least.training.presets import (
     ALGORITHMS,
     BACKBONE_PRESETS,
@@ -80,6 +75,7 @@ from torchrl_least.training.presets import (
     env_preset,
 )
 from torchrl_least.training.run import RESUMES_FILE, begin_run, finish_run, start_run
+from torchrl_least.training.snapshots import ReplaySnapshot, make_replay_snapshot, snapshot_path
 
 __all__ = [
     "ResumeMismatch",
