@@ -20,7 +20,6 @@ MODULE_LINES, CLASS_LINES, FUNCTION_LINES = 400, 300, 80
 
 # Still to split (one concern per module): the most lines each may have until it is.
 OVERSIZED_MODULES = {
-    "analysis.py": 684,
     "envs/pointmaze.py": 449,
     "report/sections.py": 611,
     "training/builders.py": 594,
@@ -69,6 +68,8 @@ def test_nothing_points_outside_the_repository_for_its_design():
     offenders = []
     for name in tracked:
         if not name.endswith((".py", ".md", ".yaml", ".sh", ".toml", ".txt")) or name == "tests/test_layout.py":
+            continue
+        if not (ROOT / name).exists():  # deleted in the working tree, not yet committed
             continue
         text = (ROOT / name).read_text(errors="ignore")
         if "shared/" in text or "DESIGN.md" in text or "DESIGN §" in text:

@@ -337,7 +337,7 @@ def test_multirun_gives_each_job_its_run_folder(tmp_path):
 
 def test_figures_plot_the_synthetic_runs_data(runs_dir, tmp_path, monkeypatch):
     """The figures' lines and bars hold the numbers of the synthetic runs, not just a PNG."""
-    import torchrl_least.analysis as analysis
+    import torchrl_least.analysis.plots as analysis
     import torchrl_least.report.sections as sections
     from torchrl_least.report import write_report
 
