@@ -20,7 +20,6 @@ MODULE_LINES, CLASS_LINES, FUNCTION_LINES = 400, 300, 80
 
 # Still to split (one concern per module): the most lines each may have until it is.
 OVERSIZED_MODULES = {
-    "envs/pointmaze.py": 449,
     "report/sections.py": 611,
     "training/builders.py": 594,
     "training/config.py": 416,
