@@ -17,25 +17,16 @@ from torchrl_least.training.builders import (
     ACTIVATIONS,
     OBSERVATION_KEY,
     REPLAY_EXCLUDED_KEYS,
-    Bf16Loss,
-    ForeachSoftUpdate,
-    bf16_unsupported,
-    close_logger,
     env_seed,
-    make_adam,
     make_base_env,
     make_collector,
     make_critic,
     make_env,
     make_eval_env,
-    make_fused_loss,
     make_least,
-    make_logger,
     make_noise,
     make_replay_buffer,
     make_tanh_normal_actor,
-    maybe_compile,
-    prepare_run_dir,
     seed_everything,
     set_num_threads,
 )
@@ -65,6 +56,7 @@ from torchrl_least.training.diagnostics import (
 from torchrl_least.training.env_state import RuntimeState
 from torchrl_least.training.episode_log import TRAIN_EPISODES_FILE, TrainingEpisodeLog, read_train_episodes
 from torchrl_least.training.evaluation import EVAL_POSITIONS_FILE, evaluate
+from torchrl_least.training.loggers import close_logger, make_logger, prepare_run_dir
 from torchrl_least.training.presets import (
     ALGORITHMS,
     BACKBONE_PRESETS,
@@ -76,6 +68,14 @@ from torchrl_least.training.presets import (
 )
 from torchrl_least.training.run import RESUMES_FILE, begin_run, finish_run, start_run
 from torchrl_least.training.snapshots import ReplaySnapshot, make_replay_snapshot, snapshot_path
+from torchrl_least.training.updates import (
+    Bf16Loss,
+    ForeachSoftUpdate,
+    bf16_unsupported,
+    make_adam,
+    make_fused_loss,
+    maybe_compile,
+)
 
 __all__ = [
     "ResumeMismatch",

@@ -323,7 +323,7 @@ def validate_config(cfg: DictConfig, algorithm: str) -> None:
     if "fused_adam" in cfg.optim:
         _choice(cfg, "optim.fused_adam", (True, False))
     if "precision" in cfg.optim and _choice(cfg, "optim.precision", ("fp32", "bf16")) == "bf16":
-        from torchrl_least.training.builders import bf16_unsupported
+        from torchrl_least.training.updates import bf16_unsupported
 
         reason = bf16_unsupported(device)
         if reason is not None:

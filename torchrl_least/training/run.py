@@ -12,8 +12,8 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.record.loggers import Logger
 
 from torchrl_least.training.batch_metrics import least_counters, log_metrics
-from torchrl_least.training.builders import close_logger, make_logger, prepare_run_dir
 from torchrl_least.training.checkpoint import CHECKPOINT_DIR, Checkpointer, Counters
+from torchrl_least.training.loggers import close_logger, make_logger, prepare_run_dir
 
 __all__ = ["RESUMES_FILE", "begin_run", "finish_run", "start_run"]
 
