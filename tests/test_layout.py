@@ -20,7 +20,6 @@ MODULE_LINES, CLASS_LINES, FUNCTION_LINES = 400, 300, 80
 
 # Still to split (one concern per module): the most lines each may have until it is.
 OVERSIZED_MODULES = {
-    "report/sections.py": 611,
     "training/config.py": 416,
 }
 OVERSIZED_FUNCTIONS = {("training/config.py", "validate_config"): 122}

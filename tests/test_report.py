@@ -338,7 +338,12 @@ def test_multirun_gives_each_job_its_run_folder(tmp_path):
 def test_figures_plot_the_synthetic_runs_data(runs_dir, tmp_path, monkeypatch):
     """The figures' lines and bars hold the numbers of the synthetic runs, not just a PNG."""
     import torchrl_least.analysis.plots as analysis
-    import torchrl_least.report.sections as sections
+    import torchrl_least.report.cuts as cuts
+    import torchrl_least.report.maze as maze
+    import torchrl_least.report.quadrants as quadrants
+    import torchrl_least.report.scores as scores
+
+    sections = (cuts, maze, quadrants, scores)
     from torchrl_least.report import write_report
 
     figures = {}
@@ -356,7 +361,8 @@ def test_figures_plot_the_synthetic_runs_data(runs_dir, tmp_path, monkeypatch):
         return original(fig, out_path)
 
     monkeypatch.setattr(analysis, "save_figure", capture)
-    monkeypatch.setattr(sections, "save_figure", capture)
+    for module in sections:
+        monkeypatch.setattr(module, "save_figure", capture)
     write_report(runs_dir, tmp_path / "out", reps=200)
 
     def panel(figure, title):

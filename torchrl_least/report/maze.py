@@ -22,7 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from torchrl_least.analysis import get_pyplot, read_eval_positions, save_figure
+from torchrl_least.report.cuts import _start_frame
 from torchrl_least.report.runs import Group, Run
+from torchrl_least.report.tables import table
 from torchrl_least.training.episode_log import read_train_episodes
 from torchrl_least.training.evaluation import EVAL_POSITIONS_FILE
 
@@ -38,11 +40,6 @@ _TIME_BINS = 20  # bins of the over-time figure, across each run's budget
 
 def _maze_groups(groups: Sequence[Group]) -> list[tuple[Group, str]]:
     return [(group, group.task.removeprefix("pointmaze-")) for group in groups if group.task.startswith("pointmaze-")]
-
-
-def _start_frame(run: Run) -> float:
-    value = run.config.get("least.start_frames")
-    return float(value) if isinstance(value, (int, float)) else 0.0
 
 
 def _draw_maze(ax, size: str) -> list[float]:
@@ -101,8 +98,6 @@ def maze_heatmaps_section(groups: Sequence[Group], out: Path) -> list[str]:
         _heatmap(ax, size, xy, f"{group.task}: {group.label} ({len(xy)} episodes)")
     fig.tight_layout()
     save_figure(fig, out / "maze_heatmaps.png")
-    from torchrl_least.report.sections import table
-
     lines += ["Where the evaluation episodes ended: the final (x, y) of every evaluation episode over "
               "training, all seeds pooled (walls in grey, S start, G goal).", "", "![maze heatmaps](maze_heatmaps.png)", ""]
     return lines + table(["task", "group", "seeds", "episodes", "ended in the goal cell"], rows) + [""]
@@ -121,7 +116,7 @@ def _pooled(parts: list[np.ndarray]) -> np.ndarray:
     return np.concatenate(parts) if parts else np.zeros((0, 2))
 
 
-def _mean_std(values: Sequence[float], fmt: str = "{:.1f}") -> str:
+def _mean_std_text(values: Sequence[float], fmt: str = "{:.1f}") -> str:
     values = [v for v in values if not math.isnan(v)]
     if not values:
         return "—"
@@ -133,8 +128,6 @@ def maze_section(groups: Sequence[Group], out: Path) -> list[str]:
     """Success, path and L2 scores, the trap, end positions and LEAST's cuts on the mazes (module docstring)."""
     from torchrl_least.envs import maze_distance, normalized_score
     from torchrl_least.envs.maze_scores import in_trap, l2_score, trap_cells
-    from torchrl_least.report.sections import table
-
     mazes = _maze_groups(groups)
     if not mazes:
         return []
@@ -168,8 +161,8 @@ def maze_section(groups: Sequence[Group], out: Path) -> list[str]:
                 series.append((np.bincount(bins, weights=episodes["cut"], minlength=_TIME_BINS) / count,
                                np.bincount(bins, weights=in_trap(xy, size), minlength=_TIME_BINS) / count))
         rows.append([group.task, group.label, ", ".join(map(str, group.seeds)),
-                     _mean_std([100 * s for s in success]), _mean_std(path_scores), _mean_std(l2_scores),
-                     _mean_std([100 * t for t in trapped]), _mean_std([100 * t for t in train_trapped])])
+                     _mean_std_text([100 * s for s in success]), _mean_std_text(path_scores), _mean_std_text(l2_scores),
+                     _mean_std_text([100 * t for t in trapped]), _mean_std_text([100 * t for t in train_trapped])])
         end_panels.append((group, size, _pooled(last_training), _pooled(final_evals)))
         if group.least and cuts:
             cut_panels.append((group, size, np.concatenate(cuts), _pooled(kept)))
