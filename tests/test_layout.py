@@ -18,11 +18,9 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "torchrl_least"
 MODULE_LINES, CLASS_LINES, FUNCTION_LINES = 400, 300, 80
 
-# Still to split (one concern per module): the most lines each may have until it is.
-OVERSIZED_MODULES = {
-    "training/config.py": 416,
-}
-OVERSIZED_FUNCTIONS = {("training/config.py", "validate_config"): 122}
+# Modules still to split (one concern per module), with the most lines each may have until it is: none left.
+OVERSIZED_MODULES: dict[str, int] = {}
+OVERSIZED_FUNCTIONS: dict[tuple[str, str], int] = {}
 
 
 def package_modules() -> list[Path]:

@@ -16,19 +16,21 @@ from collections.abc import Sequence
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_least.drqv2.presets import LEAST_DMC, dmc_task
-from torchrl_least.training.config import (  # the same checks, so errors read alike in every recipe
-    _choice,
-    _device,
-    _frames_list,
+from torchrl_least.training.config import (  # the same resolution and checks, so errors read alike in every recipe
     _hydra_output_dir,
-    _int,
-    _number,
     command_line_overrides,
     migrate_least_config,
     overridden_keys,
-    validate_stop_rule,
 )
 from torchrl_least.training.resume import resolve_resume
+from torchrl_least.training.validation import (
+    _choice,
+    _device,
+    _frames_list,
+    _int,
+    _number,
+    validate_stop_rule,
+)
 
 __all__ = ["ALGORITHM", "resolve_drq_config", "validate_drq_config"]
 
