@@ -13,6 +13,9 @@ all_done() { local run; for run in "$1"/*_seed*/; do [[ -e $run/DONE ]] || retur
 if all_done results/halfcheetah_td3; then report results/halfcheetah_td3; fi
 report results/pointmaze_medium
 report results/pointmaze_budget
+# The small maze (SAC vs SAC+LEAST, band) and Walker2d: finished run folders only, as above.
+if all_done results/pointmaze_small; then report results/pointmaze_small; fi
+if [[ -d results/walker2d_td3 ]] && all_done results/walker2d_td3; then report results/walker2d_td3; fi
 {
   echo "# Hopper-v5: the stop rule replayed on each run's reflection set at LEAST's start"
   echo
@@ -30,3 +33,8 @@ echo "[make_reports] wrote results/hopper_td3/stop_rule_diagnosis.md"
 if all_done results/halfcheetah_td3; then
   $PY results/diagnose_stop_rule.py results/halfcheetah_td3/least_seed* > results/halfcheetah_td3/stop_rule_diagnosis.md
 fi
+if all_done results/pointmaze_small; then
+  $PY results/diagnose_stop_rule.py results/pointmaze_small/least_seed* > results/pointmaze_small/stop_rule_diagnosis.md
+fi
+# The verdict table that opens results/README.md (results/verdict.py: its rule is in its docstring).
+$PY results/verdict.py --write

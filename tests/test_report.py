@@ -156,8 +156,8 @@ def test_report_command_writes_the_figures_and_the_known_numbers(runs_dir, tmp_p
     assert "| pointmaze-small | SAC | 1,000 | 1 | SAC+LEAST | 0.75 | 0 | 0 | 0.25 |" in report
     assert "| pointmaze-small | SAC+LEAST | 1 | 2 | 50.0% |" in report  # half the episodes ended in the goal cell
     # The maze section: success, path and L2 scores of the final evaluation, the trap, the training ends
-    assert "| pointmaze-small | SAC+LEAST | 0, 1 | 50.0 | 50.0 | 50.0 | 0.0 | 50.0 |" in report
-    assert "| pointmaze-small | SAC | 0, 1 | 0.0 | 0.0 | 0.0 | 0.0 | 100.0 |" in report
+    assert "| pointmaze-small | SAC+LEAST | 0, 1 | 50.0 | 50.0 | 50.0 | 50.0 | 0.0 | 50.0 |" in report
+    assert "| pointmaze-small | SAC | 0, 1 | 0.0 | 0.0 | 0.0 | 0.0 | 0.0 | 100.0 |" in report
     assert "| 0 | 0.2 | 10 | 5 | 0.0013 | 0.1000 | 0.1987 |" in report  # SAC's σ(β)
     assert "| pointmaze-small | SAC | 2 | 0.5 | 0.35 |" in report  # FAU, first and last
     # What LEAST cut: cut share = mean of the windows from start (2000) on, 0.25·{1, 2, 3}; median cut step
@@ -405,3 +405,18 @@ def test_a_run_resumed_without_its_buffer_is_marked(runs_dir, tmp_path):
     assert run.resumes_without_buffer == [3000]
     text = write_report(runs_dir, tmp_path / "report", reps=50).read_text()
     assert "resumed without their replay buffer" in text and f"`sweep/{run_path.name}`: at 3,000 frames" in text
+
+
+def test_the_verdict_table_reads_the_committed_runs():
+    """results/verdict.py: the Hopper row is the README's §1 numbers, read from the committed run folders."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("verdict", ROOT / "results" / "verdict.py")
+    verdict = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(verdict)
+    rows = {row[0]: row for row in verdict.verdict_rows()}
+    hopper = rows["Hopper-v5"]
+    assert hopper[3] == "3 of 3" and hopper[4] == "0.402 [0.252, 0.648]" and hopper[5] == "0.330 [0.152, 0.465]"
+    assert hopper[6] == "300,000 vs 280,000 (0.93)" and hopper[-1].startswith("no:")
+    assert set(rows) == {"pointmaze-small", "Walker2d-v5", "Hopper-v5", "HalfCheetah-v5"}
+    assert all(row[-1].split(":")[0] in ("yes", "no", "unclear", "not run yet") for row in rows.values())

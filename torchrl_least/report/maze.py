@@ -134,11 +134,12 @@ def maze_section(groups: Sequence[Group], out: Path) -> list[str]:
     lines = ["## PointMaze: success, the trap, and where LEAST cut", ""]
     rows, end_panels, cut_panels, time_series = [], [], [], []
     for group, size in mazes:
-        success, path_scores, l2_scores, trapped, train_trapped = [], [], [], [], []
+        success, every_success, path_scores, l2_scores, trapped, train_trapped = [], [], [], [], [], []
         last_training, final_evals, cuts, kept, series = [], [], [], [], []
         for run in group.runs:
             values = run.scalars.get("eval/success")
             success.append(float(values[-1, 1]) if values is not None and len(values) else math.nan)
+            every_success.append(float(values[:, 1].mean()) if values is not None and len(values) else math.nan)
             final = _final_evaluation(run)
             if final is not None:
                 final_evals.append(final)
@@ -161,7 +162,8 @@ def maze_section(groups: Sequence[Group], out: Path) -> list[str]:
                 series.append((np.bincount(bins, weights=episodes["cut"], minlength=_TIME_BINS) / count,
                                np.bincount(bins, weights=in_trap(xy, size), minlength=_TIME_BINS) / count))
         rows.append([group.task, group.label, ", ".join(map(str, group.seeds)),
-                     _mean_std_text([100 * s for s in success]), _mean_std_text(path_scores), _mean_std_text(l2_scores),
+                     _mean_std_text([100 * s for s in success]), _mean_std_text([100 * s for s in every_success]),
+                     _mean_std_text(path_scores), _mean_std_text(l2_scores),
                      _mean_std_text([100 * t for t in trapped]), _mean_std_text([100 * t for t in train_trapped])])
         end_panels.append((group, size, _pooled(last_training), _pooled(final_evals)))
         if group.least and cuts:
@@ -179,7 +181,8 @@ def maze_section(groups: Sequence[Group], out: Path) -> list[str]:
               "and the L2 score 100 · clip(1 − d_L2(end, goal) / d_L2(start, goal), 0, 1), the straight-line "
               "scale on which a trapped agent sits near 60. The trap is the dead end under the goal: cells "
               f"close to the goal as the crow flies but far along the maze ({trap}).", ""]
-    lines += table(["task", "group", "seeds", "final success (%)", "final path score", "final L2 score",
+    lines += table(["task", "group", "seeds", "final success (%)", "success over all evaluations (%)",
+                    "final path score", "final L2 score",
                     "final evals in the trap (%)", f"last {LAST_TRAINING_EPISODES} training episodes in the trap (%)"],
                    rows) + [""]
     _plot_end_positions(end_panels, out / "maze_end_positions.png")
