@@ -167,8 +167,7 @@ def assert_run_is_consistent(log_dir: Path, total: int = 1000, max_steps: int = 
 @pytest.mark.slow
 def test_td3_smoke_logs_cuts_eval_checkpoints_and_resumes(tmp_path):
     log_dir = tmp_path / "run"
-    run_recipe("td3", *SMOKE, "checkpoint.save_buffer=true", "logger.backend=csv", f"logger.log_dir={log_dir}",
-               cwd=tmp_path)
+    run_recipe("td3", *SMOKE, "checkpoint.keep=2", "logger.backend=csv", f"logger.log_dir={log_dir}", cwd=tmp_path)
 
     for name in TRAIN_METRICS + LEAST_METRICS:
         assert scalars(log_dir, name), name
@@ -673,6 +672,9 @@ def test_rerunning_into_a_run_folder_never_continues_another_run(tmp_path):
             f"hydra.run.dir={tmp_path / 'hydra'}"]  # Hydra's own .hydra/ copy goes elsewhere
     run_recipe("sac", *base, cwd=tmp_path)
     finished = _folder_digest(log_dir)
+    # the default keeps the latest checkpoint only, with the replay buffer in it (an exact resume)
+    assert [p.name for p in checkpoints(log_dir)] == ["ckpt_0000000600.pt"]
+    assert load_checkpoint(checkpoints(log_dir)[-1])["replay_buffer"] is not None
     # the same command: nothing to do, and nothing touched
     proc = run_recipe("sac", *base, cwd=tmp_path)
     assert "already finished (600 of 600 frames)" in proc.stdout + proc.stderr
