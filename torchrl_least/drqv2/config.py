@@ -22,13 +22,13 @@ from torchrl_least.training.config import (  # the same resolution and checks, s
     migrate_least_config,
     overridden_keys,
 )
-from torchrl_least.training.resume import resolve_resume
+from torchrl_least.training.resume import resolve_run
 from torchrl_least.training.validation import (
     _choice,
     _device,
-    _frames_list,
     _int,
     _number,
+    validate_logging,
     validate_stop_rule,
 )
 
@@ -37,8 +37,6 @@ __all__ = ["ALGORITHM", "resolve_drq_config", "validate_drq_config"]
 ALGORITHM = "drqv2"
 """The name checkpoints of this recipe are saved under."""
 
-_LOGGER_BACKENDS = ("csv", "wandb", "tensorboard", "none")
-_WANDB_MODES = ("online", "offline", "disabled")
 _GL_BACKENDS = ("egl", "osmesa", "glfw")
 
 
@@ -57,15 +55,8 @@ def resolve_drq_config(cfg: DictConfig, overrides: Sequence[str] | None = None) 
         validate_drq_config(fresh)
         return fresh
 
-    # The check against a checkpoint comes first and writes nothing (torchrl_least.training.resume).
-    resumed = resolve_resume(cfg, ALGORITHM, explicit, resolve_fresh, lambda saved: migrate_least_config(saved.least))
-    if resumed is None:
-        cfg.resume = None
-        return resolve_fresh(cfg)
-    cfg = resumed[0]
-    _fill_task_defaults(cfg)
-    validate_drq_config(cfg)
-    return cfg
+    # the resumed config is completed as a fresh one is: the task's defaults filled, then checked
+    return resolve_run(cfg, ALGORITHM, explicit, resolve_fresh, resolve_fresh, lambda saved: migrate_least_config(saved.least))
 
 
 def _fill_task_defaults(cfg: DictConfig) -> None:
@@ -165,14 +156,7 @@ def validate_drq_config(cfg: DictConfig) -> None:
     if cfg.least.enabled:
         _validate_least(cfg, total)
 
-    _choice(cfg, "logger.backend", _LOGGER_BACKENDS)
-    _choice(cfg, "logger.mode", _WANDB_MODES)
-    _int(cfg, "logger.log_every", 1)
-    _int(cfg, "logger.eval_every", 0)
-    _int(cfg, "logger.eval_episodes", 1)
-    _frames_list(cfg, "logger.snapshot_frames", total)
-    _int(cfg, "checkpoint.every", 0)
-    _int(cfg, "checkpoint.keep", 1)
+    validate_logging(cfg, total)
 
 
 def _validate_least(cfg: DictConfig, total: int) -> None:

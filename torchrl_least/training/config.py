@@ -31,7 +31,7 @@ from torchrl_least.training.presets import (
     PAPER_BUDGET,
     task_preset,
 )
-from torchrl_least.training.resume import ResumeMismatch, RunFinished, resolve_resume
+from torchrl_least.training.resume import ResumeMismatch, RunFinished, resolve_run
 from torchrl_least.training.validation import validate_config, validate_stop_rule
 
 __all__ = [
@@ -112,15 +112,12 @@ def resolve_config(cfg: DictConfig, algorithm: str, overrides: Sequence[str] | N
         validate_config(fresh, algorithm)
         return fresh
 
-    # The check against a checkpoint comes first and writes nothing (torchrl_least.training.resume).
-    resumed = resolve_resume(cfg, algorithm, explicit, resolve_fresh, lambda saved: migrate_least_config(saved.least))
-    if resumed is None:
-        cfg.resume = None
-        return resolve_fresh(cfg)
-    cfg = resumed[0]
-    _fill_task_defaults(cfg, algorithm)
-    validate_config(cfg, algorithm)
-    return cfg
+    def complete(resumed: DictConfig) -> DictConfig:
+        _fill_task_defaults(resumed, algorithm)
+        validate_config(resumed, algorithm)
+        return resumed
+
+    return resolve_run(cfg, algorithm, explicit, resolve_fresh, complete, lambda saved: migrate_least_config(saved.least))
 
 
 def migrate_least_config(least: DictConfig) -> None:

@@ -47,6 +47,7 @@ __all__ = [
     "config_differences",
     "flatten_config",
     "resolve_resume",
+    "resolve_run",
 ]
 
 log = logging.getLogger("torchrl_least.training")
@@ -236,3 +237,23 @@ def _log_differences(differences: Mapping[str, dict], old_total: int, new_total:
     if differences["warned"]:
         log.warning("resume: these keys compute the run another way than the checkpoint's; the resumed numbers "
                     "may differ from an uninterrupted run in the last bits:\n%s", _listing(differences["warned"]))
+
+
+def resolve_run(
+    cfg: DictConfig,
+    algorithm: str,
+    explicit: set[str],
+    resolve_fresh: Callable[[DictConfig], DictConfig],
+    complete: Callable[[DictConfig], DictConfig],
+    migrate: Callable[[DictConfig], None] = lambda _cfg: None,
+) -> DictConfig:
+    """A recipe's final config: a fresh run's (``resolve_fresh``) or a checked resume's (``complete``d).
+
+    The check against a checkpoint (:func:`resolve_resume`) comes first and writes nothing;
+    ``complete`` fills and checks the checkpoint's config with this command line's keys applied.
+    """
+    resumed = resolve_resume(cfg, algorithm, explicit, resolve_fresh, migrate)
+    if resumed is None:
+        cfg.resume = None
+        return resolve_fresh(cfg)
+    return complete(resumed[0])

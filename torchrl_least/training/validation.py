@@ -17,7 +17,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl_least.functional import CLIP_MODES, check_omega_band
 from torchrl_least.training.presets import task_preset
 
-__all__ = ["validate_config", "validate_stop_rule"]
+__all__ = ["validate_config", "validate_logging", "validate_stop_rule"]
 
 _LOGGER_BACKENDS = ("csv", "wandb", "tensorboard", "none")
 _WANDB_MODES = ("online", "offline", "disabled")
@@ -205,8 +205,8 @@ def _validate_networks_and_noise(cfg: DictConfig, algorithm: str) -> None:
     _number(cfg, "noise.offset", -math.inf)
 
 
-def _validate_logging(cfg: DictConfig, algorithm: str, total: int, device: torch.device) -> None:
-    """Logging, evaluation, snapshots, checkpoints and compilation."""
+def validate_logging(cfg: DictConfig, total: int) -> None:
+    """The logger, the evaluation schedule, the replay snapshots and the checkpoints (every recipe, DrQ-v2's included)."""
     backend = _choice(cfg, "logger.backend", _LOGGER_BACKENDS)
     if backend in ("wandb", "tensorboard") and importlib.util.find_spec(backend) is None:
         raise ValueError(f"logger.backend={backend} needs the {backend} package, which is not installed")
@@ -217,6 +217,11 @@ def _validate_logging(cfg: DictConfig, algorithm: str, total: int, device: torch
     _frames_list(cfg, "logger.snapshot_frames", total)
     _int(cfg, "checkpoint.every", 0)
     _int(cfg, "checkpoint.keep", 1)
+
+
+def _validate_logging(cfg: DictConfig, algorithm: str, total: int, device: torch.device) -> None:
+    """Logging, evaluation, snapshots, checkpoints and compilation."""
+    validate_logging(cfg, total)
     if cfg.compile.cudagraphs and device.type != "cuda":
         raise ValueError(f"compile.cudagraphs=true needs device=cuda, got device={cfg.device!r}")
     if cfg.compile.cudagraphs and algorithm == "td3":
