@@ -35,6 +35,8 @@ if all_done results/halfcheetah_td3; then
 fi
 if all_done results/pointmaze_small; then
   $PY results/diagnose_stop_rule.py results/pointmaze_small/least_seed* > results/pointmaze_small/stop_rule_diagnosis.md
+  # Q̂ against the step's median in the start and end sets (the end set is exported once from the last checkpoint)
+  $PY results/maze_trap_analysis.py results/pointmaze_small/least_seed* > results/pointmaze_small/trap_analysis.md
 fi
 # The verdict table that opens results/README.md (results/verdict.py: its rule is in its docstring).
 $PY results/verdict.py --write
