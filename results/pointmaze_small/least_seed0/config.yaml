@@ -73,7 +73,7 @@ logger:
   project_name: torchrl_least
   group_name: null
   exp_name: sac_pointmaze-small_least_seed0
-  log_dir: /tmp/tmp.T15csWZu2D/results/pointmaze_small/least_seed0
+  log_dir: results/pointmaze_small/least_seed0
   log_every: 2
   eval_every: 5000
   eval_episodes: 10
