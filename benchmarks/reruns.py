@@ -4,12 +4,15 @@ Runs a recipe (SAC+LEAST by default) twice with one seed, one thread each, side 
 compares every logged scalar (wall-clock ``time/*`` aside), the LEAST decisions (the cut-step
 histogram) and the final checkpoint's state (reflection sets, β, counters, networks). With
 ``--resume-at F`` the second run is interrupted at its checkpoint at ``F`` frames (a run to
-``F`` frames, then ``resume=``), so it checks that a resume equals the uninterrupted run.
+``F`` frames, then ``resume=``), so it checks that a resume equals the uninterrupted run. With
+``--against REF`` the second run (and its resume) runs the code of commit ``REF`` (a ``git archive``
+of it), so it checks that a refactor left behaviour unchanged, bit for bit.
 
     MUJOCO_GL=egl .venv/bin/python benchmarks/reruns.py --task Hopper-v5 --frames 10000
     MUJOCO_GL=egl .venv/bin/python benchmarks/reruns.py --task pointmaze-small --frames 10000 --resume-at 5000
     MUJOCO_GL=egl .venv/bin/python benchmarks/reruns.py --algorithm redq --num-envs 2 --log-every 3 \
         --frames 4000 --resume-at 2000
+    MUJOCO_GL=egl .venv/bin/python benchmarks/reruns.py --task Hopper-v5 --frames 10000 --against ccdcf2c
 """
 
 from __future__ import annotations
@@ -33,8 +36,8 @@ from torchrl_least.analysis import read_scalars  # noqa: E402
 from torchrl_least.training import STOP_STEPS_FILE, find_checkpoint, load_checkpoint  # noqa: E402
 
 
-def command(args, log_dir: Path, frames: int, resume: Path | None = None) -> list[str]:
-    recipe = [sys.executable, str(ROOT / "recipes" / f"{args.algorithm}_least.py")]
+def command(args, log_dir: Path, frames: int, resume: Path | None = None, root: Path = ROOT) -> list[str]:
+    recipe = [sys.executable, str(root / "recipes" / f"{args.algorithm}_least.py")]
     if resume is not None:
         return [*recipe, f"resume={resume}", f"collector.total_frames={frames}", f"hydra.run.dir={log_dir}/hydra2"]
     return [
@@ -46,14 +49,27 @@ def command(args, log_dir: Path, frames: int, resume: Path | None = None) -> lis
     ]
 
 
-def run_all(commands: list[list[str]], workdir: Path) -> None:
+def run_all(commands: list[tuple[list[str], Path]], workdir: Path) -> None:
+    """Runs ``(command, code root)`` pairs side by side; each imports the package from its root."""
     env = dict(os.environ, OMP_NUM_THREADS="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
-    procs = [subprocess.Popen(c, cwd=workdir, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-             for c in commands]
+    procs = [subprocess.Popen(c, cwd=workdir, env=dict(env, PYTHONPATH=str(root)), stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE, text=True)
+             for c, root in commands]
     for proc in procs:
         _, err = proc.communicate()
         if proc.returncode != 0:
             raise SystemExit(f"a run failed:\n{err[-3000:]}")
+
+
+def checkout(ref: str, into: Path) -> Path:
+    """The committed tree of ``ref`` in ``into`` (``git archive``), to run an older commit's code."""
+    into.mkdir()
+    try:
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", ref], check=True, capture_output=True).stdout
+    except subprocess.CalledProcessError as error:
+        raise SystemExit(f"--against {ref!r}: not a commit of this repository ({error.stderr.decode().strip()})") from None
+    subprocess.run(["tar", "-x", "-C", str(into)], input=archive, check=True)
+    return into
 
 
 def differences(a, b, path: str = "") -> list[str]:
@@ -79,6 +95,8 @@ def main() -> int:
     parser.add_argument("--num-envs", type=int, default=1, help="training envs (a SerialEnv when > 1)")
     parser.add_argument("--log-every", type=int, default=1,
                         help="batches per log window (> 1 puts a checkpoint inside a window)")
+    parser.add_argument("--against", default=None, metavar="REF",
+                        help="run the second run with the code of this commit (checks a refactor)")
     args = parser.parse_args()
     print(f"[reruns] {platform.machine()} {platform.processor() or ''}, torch {torch.__version__}, "
           f"{args.algorithm} on {args.task}, {args.frames} frames, seed {args.seed}")
@@ -86,10 +104,12 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         workdir = Path(tmp)
         first, second = workdir / "first", workdir / "second"
+        other = checkout(args.against, workdir / "code") if args.against else ROOT
         second_frames = args.resume_at or args.frames
-        run_all([command(args, first, args.frames), command(args, second, second_frames)], workdir)
+        run_all([(command(args, first, args.frames), ROOT),
+                 (command(args, second, second_frames, root=other), other)], workdir)
         if args.resume_at:
-            run_all([command(args, second, args.frames, resume=second)], workdir)
+            run_all([(command(args, second, args.frames, resume=second, root=other), other)], workdir)
         after = args.resume_at or 0
         a, b = read_scalars(first), read_scalars(second)
         names = sorted(n for n in a if not n.startswith("time/") and n != "eval/time")
@@ -105,6 +125,8 @@ def main() -> int:
         state_diff = differences(states[0]["state_dicts"], states[1]["state_dicts"])
         cuts = int(states[0]["state_dicts"]["least"]["_extra_state"]["num_cuts"])
     what = f"resumed at {args.resume_at} vs uninterrupted" if args.resume_at else "rerun vs run"
+    if args.against:
+        what += f" ({args.against}'s code vs this tree's)"
     same = mismatched == 0 and stops[0] == stops[1] and not state_diff
     print(f"[reruns] {what}: {len(names)} scalars, {rows} rows after frame {after}, {mismatched} differ; "
           f"cut histograms {'equal' if stops[0] == stops[1] else 'differ'} ({cuts} cuts); final state "

@@ -230,3 +230,47 @@ def test_loss_meter_averages_each_key_over_the_updates_that_had_it():
     assert set(meter.sums) == {"loss_qvalue", "loss_actor"}
     assert meter.compute() == {"train/loss_qvalue": 2.5, "train/loss_actor": 30.0}
     assert meter.compute() == {}
+
+
+class RecordingJudge:
+    """A stand-in shadow LEAST: flags chosen steps and records the exploration type it judged under."""
+
+    def __init__(self, flagged_step: int):
+        self.flagged_step, self.exploration = flagged_step, None
+
+    def judge(self, rollout):
+        from torchrl.envs.utils import exploration_type
+
+        self.exploration = exploration_type()
+        would_stop = torch.zeros(*rollout.shape, 1, dtype=torch.bool)
+        would_stop[self.flagged_step] = True
+        return would_stop
+
+
+def test_play_episode_is_deterministic_and_judged_under_the_same_exploration():
+    from torchrl.envs import GymEnv, StepCounter, TransformedEnv
+    from torchrl.envs.utils import ExplorationType
+
+    from tests.factories import make_sac_actor
+    from torchrl_least.training.evaluation import evaluate, play_episode
+
+    env = TransformedEnv(GymEnv("Pendulum-v1"), StepCounter(max_steps=12))
+    actor = make_sac_actor(3, 1, env.action_spec)
+    episodes = []
+    for _ in range(2):
+        env.set_seed(5)
+        episodes.append(play_episode(env, actor, max_steps=50))
+    # A sampled TanhNormal would differ between the two plays; the deterministic actor's mode does not.
+    assert episodes[0].shape == (12,)
+    torch.testing.assert_close(episodes[0]["action"], episodes[1]["action"], rtol=0, atol=0)
+    assert ("next", *LEAST_KEYS.would_stop) not in episodes[0].keys(True)
+
+    judge = RecordingJudge(flagged_step=4)
+    judged = play_episode(env, actor, max_steps=50, shadow=judge)
+    assert judge.exploration == ExplorationType.DETERMINISTIC
+    assert judged["next", *LEAST_KEYS.would_stop].reshape(-1).nonzero().flatten().tolist() == [4]
+
+    metrics = evaluate(env, actor, episodes=3, max_steps=50, env_name="Pendulum-v1", shadow=judge)
+    assert metrics["eval/episode_length"] == 12
+    assert metrics["eval/would_cut_fraction"] == 1.0 and metrics["eval/would_cut_step"] == 4.0
+    assert "eval/kept_return" not in metrics and "eval/normalized_score" not in metrics

@@ -15,7 +15,6 @@ from omegaconf import DictConfig
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.envs import EnvBase, TransformedEnv
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import SoftUpdate
 
 from torchrl_least import LEAST, LEAST_KEYS, AdaptiveGaussianNoise
@@ -230,20 +229,17 @@ def evaluate(env: EnvBase, actor, episodes: int, max_steps: int, shadow: LEAST |
     training rule (:meth:`~torchrl_least.LEAST.judge`) and the would-cut metrics of
     :func:`torchrl_least.training.evaluation.shadow_metrics` are added.
     """
-    from torchrl_least.training.evaluation import first_would_stop_step, shadow_metrics
+    from torchrl_least.training.evaluation import first_would_stop_step, play_episode, shadow_metrics
 
     start = time.perf_counter()
     returns, lengths, first_would_stop = [], [], []
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        for _ in range(episodes):
-            rollout = env.rollout(max_steps, actor, auto_cast_to_device=True, break_when_any_done=True)
-            returns.append(float(rollout["next", "reward"].sum()))
-            lengths.append(rollout.shape[-1])
-            if shadow is not None:
-                rollout.set(("next", *LEAST_KEYS.would_stop), shadow.judge(rollout))
-            first = first_would_stop_step(rollout)
-            if first is not None:
-                first_would_stop.append(first)
+    for _ in range(episodes):
+        rollout = play_episode(env, actor, max_steps, shadow)
+        returns.append(float(rollout["next", "reward"].sum()))
+        lengths.append(rollout.shape[-1])
+        first = first_would_stop_step(rollout)
+        if first is not None:
+            first_would_stop.append(first)
     metrics = {
         "eval/episode_return": sum(returns) / len(returns),
         "eval/episode_length": sum(lengths) / len(lengths),

@@ -26,6 +26,7 @@ __all__ = [
     "append_eval_positions",
     "evaluate",
     "first_would_stop_step",
+    "play_episode",
     "shadow_metrics",
 ]
 
@@ -66,6 +67,20 @@ def shadow_metrics(returns, first_would_stop, prefix: str = "eval/") -> dict[str
     if (~cut).any():
         metrics[f"{prefix}kept_return"] = float(returns[~cut].mean())
     return metrics
+
+
+@torch.no_grad()
+def play_episode(env: EnvBase, actor, max_steps: int, shadow: LEAST | None = None) -> TensorDictBase:
+    """One full episode with the deterministic actor, judged by ``shadow`` (a shadow LEAST) when given.
+
+    The judgement runs under the same deterministic exploration as the episode, so the value hook
+    sees the actions the evaluated policy would take.
+    """
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        rollout = env.rollout(max_steps, actor, auto_cast_to_device=True, break_when_any_done=True)
+        if shadow is not None:
+            rollout.set(("next", *LEAST_KEYS.would_stop), shadow.judge(rollout))
+    return rollout
 
 
 @torch.no_grad()
@@ -111,21 +126,18 @@ def evaluate(
     returns, lengths, finals = [], [], []
     successes, first_would_stop = [], []
     maze = ENV_PRESETS.get(env_name)
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        for _ in range(episodes):
-            rollout = env.rollout(max_steps, actor, auto_cast_to_device=True, break_when_any_done=True)
-            returns.append(rollout["next", "reward"].sum())
-            lengths.append(rollout.shape[-1])
-            if shadow is not None:
-                rollout.set(("next", *LEAST_KEYS.would_stop), shadow.judge(rollout))
-            first = first_would_stop_step(rollout)
-            if first is not None:
-                first_would_stop.append(first)
-            if maze is not None and maze.kind == "pointmaze":
-                from torchrl_least.envs import POSITION_KEY, SUCCESS_KEY
+    for _ in range(episodes):
+        rollout = play_episode(env, actor, max_steps, shadow)
+        returns.append(rollout["next", "reward"].sum())
+        lengths.append(rollout.shape[-1])
+        first = first_would_stop_step(rollout)
+        if first is not None:
+            first_would_stop.append(first)
+        if maze is not None and maze.kind == "pointmaze":
+            from torchrl_least.envs import POSITION_KEY, SUCCESS_KEY
 
-                finals.append(rollout["next", POSITION_KEY][-1].cpu())
-                successes.append(rollout["next", SUCCESS_KEY].any())
+            finals.append(rollout["next", POSITION_KEY][-1].cpu())
+            successes.append(rollout["next", SUCCESS_KEY].any())
     metrics = {
         "eval/episode_return": float(torch.stack(returns).mean()),
         "eval/episode_length": sum(lengths) / len(lengths),
