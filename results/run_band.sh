@@ -5,6 +5,8 @@
 #                 halfcheetah (TD3, HalfCheetah-v5, 300k frames, LEAST from 75k: the paper's quarter)
 #                 walker2d (TD3, Walker2d-v5, Hopper's settings)
 #                 maze (SAC, the small dead-end PointMaze, 200k frames, LEAST from 40k, K = 150)
+#                 maze-early (the same maze, 40k frames, LEAST from 8k: the trial that cut right after
+#                   its start and then stopped, rerun on a seed outside 0-4 to keep its sets; a diagnosis)
 #     AGENT: least | vanilla          SEED: 0, 1, 2, ...
 # The run goes to results/<experiment dir>/<agent>_seed<SEED>. Called again after a crash or the end
 # of a session, it continues from the run's latest checkpoint; a finished run (its DONE file) is
@@ -15,7 +17,7 @@ set -euo pipefail
 # job: bash reads it as it goes), so the repository comes from LEAST_REPO when it is set.
 cd "${LEAST_REPO:-$(dirname "$0")/..}"
 export MUJOCO_GL=egl
-EXPERIMENT=${1:?usage: results/run_band.sh hopper|halfcheetah|walker2d|maze least|vanilla SEED}
+EXPERIMENT=${1:?usage: results/run_band.sh hopper|halfcheetah|walker2d|maze|maze-early least|vanilla SEED}
 AGENT=${2:?usage: results/run_band.sh EXPERIMENT least|vanilla SEED}
 SEED=${3:?usage: results/run_band.sh EXPERIMENT AGENT SEED}
 case "$AGENT" in least) ENABLED=true ;; vanilla) ENABLED=false ;; *) echo "AGENT must be least or vanilla" >&2; exit 2 ;; esac
@@ -42,7 +44,13 @@ case "$EXPERIMENT" in
           collector.frames_per_batch=500 least.start_frames=40000 least.init_episodes=150
           logger.eval_every=5000 logger.eval_episodes=10 logger.log_every=2 "logger.snapshot_frames=[200000]"
           checkpoint.every=10000) ;;
-  *) echo "EXPERIMENT must be hopper, halfcheetah, walker2d or maze" >&2; exit 2 ;;
+  maze-early)
+    # Why the rule stops cutting: the maze run's settings, but 40k frames and LEAST from 8k (20 %).
+    DIR=results/pointmaze_small_early RECIPE=recipes/sac_least.py
+    ARGS=(env.name=pointmaze-small collector.total_frames=40000 collector.init_random_frames=2000
+          collector.frames_per_batch=500 least.start_frames=8000 least.init_episodes=150
+          logger.eval_every=5000 logger.eval_episodes=10 logger.log_every=2 checkpoint.every=10000) ;;
+  *) echo "EXPERIMENT must be hopper, halfcheetah, walker2d, maze or maze-early" >&2; exit 2 ;;
 esac
 RUN=$DIR/${AGENT}_seed$SEED
 if [[ -e $RUN/DONE ]]; then echo "[run_band] $RUN is done"; exit 0; fi
