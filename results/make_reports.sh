@@ -38,5 +38,10 @@ if all_done results/pointmaze_small; then
   # Q̂ against the step's median in the start and end sets (the end set is exported once from the last checkpoint)
   $PY results/maze_trap_analysis.py results/pointmaze_small/least_seed* > results/pointmaze_small/trap_analysis.md
 fi
+# The diagnosis run (maze-early: LEAST from 8k on a seed outside 0-4): its report and its sets' ratios.
+if [[ -d results/pointmaze_small_early ]] && all_done results/pointmaze_small_early; then
+  report results/pointmaze_small_early
+  $PY results/maze_trap_analysis.py results/pointmaze_small_early/least_seed* > results/pointmaze_small_early/trap_analysis.md
+fi
 # The verdict table that opens results/README.md (results/verdict.py: its rule is in its docstring).
 $PY results/verdict.py --write
