@@ -181,7 +181,7 @@ def maze_section(groups: Sequence[Group], out: Path) -> list[str]:
               "and the L2 score 100 · clip(1 − d_L2(end, goal) / d_L2(start, goal), 0, 1), the straight-line "
               "scale on which a trapped agent sits near 60. The trap is the dead end under the goal: cells "
               f"close to the goal as the crow flies but far along the maze ({trap}).", ""]
-    lines += table(["task", "group", "seeds", "final success (%)", "success over all evaluations (%)",
+    lines += table(["task", "group", "seed ids", "final success (%)", "success over all evaluations (%)",
                     "final path score", "final L2 score",
                     "final evals in the trap (%)", f"last {LAST_TRAINING_EPISODES} training episodes in the trap (%)"],
                    rows) + [""]
