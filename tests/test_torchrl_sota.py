@@ -63,13 +63,13 @@ def test_the_readme_two_lines_in_torchrl_sota_sac_shape_on_a_parallel_env():
             assert batch.batch_size == (2, 100)
             for key in (LEAST_KEYS.q, LEAST_KEYS.stopped, LEAST_KEYS.stop_rate, LEAST_KEYS.threshold):
                 assert ("next", *key) in batch.keys(True), key
-            cuts_in_batches += int(batch["next", *LEAST_KEYS.stopped].sum())
+            stopped = batch["next", *LEAST_KEYS.stopped]
+            cuts_in_batches += int(stopped.sum())
+            # A cut ends the episode as a truncation, so the collector starts the next one.
+            assert batch["next", "truncated"][stopped].all() and not batch["next", "terminated"][stopped].any()
         collector.shutdown()
         assert least.active
         assert least.num_cuts > 0 and cuts_in_batches == least.num_cuts
-        # A cut ends the episode as a truncation, so the collector starts the next one.
-        stopped = batch["next", *LEAST_KEYS.stopped]
-        assert (batch["next", "truncated"][stopped]).all() and not batch["next", "terminated"][stopped].any()
     finally:
         if not train_env.is_closed:
             train_env.close()
