@@ -38,6 +38,8 @@ if all_done results/pointmaze_small; then
   # Q̂ against the step's median in the start and end sets (the end set is exported once from the last checkpoint)
   $PY results/maze_trap_analysis.py results/pointmaze_small/least_seed* > results/pointmaze_small/trap_analysis.md
 fi
+# §3d's per-seed table: every seed whose vanilla and LEAST runs are both finished.
+$PY results/maze_seeds.py results/pointmaze_small --write
 # The diagnosis run (maze-early: LEAST from 8k on a seed outside 0-4): its report and its sets' ratios.
 if [[ -d results/pointmaze_small_early ]] && all_done results/pointmaze_small_early; then
   report results/pointmaze_small_early

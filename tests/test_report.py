@@ -420,3 +420,22 @@ def test_the_verdict_table_reads_the_committed_runs():
     assert hopper[6] == "300,000 vs 280,000 (0.93)" and hopper[-1].startswith("no:")
     assert set(rows) == {"pointmaze-small", "Walker2d-v5", "Hopper-v5", "HalfCheetah-v5"}
     assert all(row[-1].split(":")[0] in ("yes", "no", "unclear", "not run yet") for row in rows.values())
+
+
+def test_the_maze_seed_table_reads_the_committed_runs():
+    """results/maze_seeds.py: seed 1 of the small maze gives §3d's numbers, read from its run folders."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("maze_seeds", ROOT / "results" / "maze_seeds.py")
+    maze_seeds = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(maze_seeds)
+    rows = {(row[0], row[1]): row for row in maze_seeds.seed_rows(ROOT / "results" / "pointmaze_small")}
+    assert {("0", "SAC"), ("0", "SAC+LEAST"), ("1", "SAC"), ("1", "SAC+LEAST")} <= set(rows)
+    assert all(len(row) == len(maze_seeds.HEADER) for row in rows.values())
+    vanilla, least = rows[("1", "SAC")], rows[("1", "SAC+LEAST")]
+    assert vanilla[2:7] == ["70 %", "37.3 %", "60,000", "71.3", "85.4"] and vanilla[9] == "—"
+    assert least[2:5] == ["70 %", "51.5 %", "35,000 (before LEAST's start)"]
+    assert least[9] == "2,521 of 7,526 (33.5 %)" and least[10] == "13 (12–19)"
+    assert least[11] == "200,000: 0.404, 0.186, 0.234, 0.176"
+    # seed 0: both trapped, LEAST never cut
+    assert rows[("0", "SAC+LEAST")][7:11] == ["100 %", "100 %", "0 of 3,200 (0.0 %)", "—"]
