@@ -41,6 +41,7 @@ from torchrl_least.training import (
     LossMeter,
     RunFinished,
     Throughput,
+    TrainingEpisodeLog,
     begin_run,
     critic_fau,
     finish_run,
@@ -98,6 +99,8 @@ def main(cfg: DictConfig) -> None:
     snapshots = make_replay_snapshot(cfg, least, agent.loss, counters.frames, make_hook=make_drqv2_value_hook)
     # LEAST: the cut-step histogram and the reflection set at LEAST's start, beside the logs
     least_files = LeastRunFiles(least, cfg.logger.log_dir)
+    # Every finished training episode: its length (agent steps), return and whether LEAST cut it
+    episode_log = TrainingEpisodeLog(cfg.logger.log_dir, counters.frames)
 
     seed_steps = steps(cfg, cfg.collector.init_random_frames)
     batch_metrics, loss_meter, timer = BatchMetrics(least), LossMeter(), Throughput()
@@ -114,6 +117,7 @@ def main(cfg: DictConfig) -> None:
         batch_metrics.update(batch, random_actions)  # LEAST: also the batch's cuts and thresholds
         snapshots.update(batch, counters.frames)
         least_files.update(counters.frames)
+        episode_log.update(batch, counters.frames)
         replay_buffer.extend(batch)  # keeps the newest frame, action, reward and ends: never LEAST's diagnostics
 
         # One update every `update_every` agent steps once the seed frames are collected, as DrQ-v2.

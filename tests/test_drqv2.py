@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from omegaconf import OmegaConf
@@ -26,6 +27,7 @@ from torchrl_least.drqv2 import (
 )
 from torchrl_least.drqv2.config import resolve_drq_config
 from torchrl_least.drqv2.returns import bootstrap_discount
+from torchrl_least.training import read_train_episodes
 
 REPO = Path(__file__).resolve().parents[1]
 RECIPE = REPO / "recipes" / "drq_least.py"
@@ -457,12 +459,23 @@ def test_recipe_smoke_run_cuts_logs_checkpoints_and_resumes(tmp_path):
     saved = torch.load(log_dir / "checkpoints" / "ckpt_0000000300.pt", weights_only=False)
     assert saved["counters"]["updates"] == (150 - 30) // 2
     assert OmegaConf.load(log_dir / "config.yaml").least.start_frames == 60
+    # train_episodes.csv: every finished episode (lengths in agent steps), its cuts those LEAST counted
+    episodes = read_train_episodes(log_dir)
+    assert episodes["cut"].sum() == _last(log_dir, "least/num_cuts")
+    assert ((episodes["length"] >= 1) & (episodes["length"] <= 10)).all()
+    assert (np.diff(episodes["frames"]) >= 0).all() and episodes["frames"][-1] <= 300
+    assert not (episodes["cut"] & episodes["terminated"]).any()
 
     run(f"resume={log_dir}", "collector.total_frames=400", f"hydra.run.dir={tmp_path / 'hydra2'}")
     resumed = torch.load(log_dir / "checkpoints" / "ckpt_0000000400.pt", weights_only=False)
     assert resumed["counters"]["updates"] == (200 - 30) // 2
     assert resumed["state_dicts"]["least"]["_extra_state"]["frames_seen"] == 200  # agent steps, carried over
     assert math.isfinite(_last(log_dir, "train/loss_critic"))
+    resumed_episodes = read_train_episodes(log_dir)  # the first run's rows, then the resumed run's
+    assert resumed_episodes["cut"].sum() == _last(log_dir, "least/num_cuts")
+    assert (np.diff(resumed_episodes["frames"]) >= 0).all() and resumed_episodes["frames"][-1] > 300
+    first = len(episodes["frames"])
+    assert all(np.array_equal(resumed_episodes[key][:first], episodes[key]) for key in ("frames", "length", "cut"))
     # the resumed run went on training: every critic weight matrix moved after the resume
     before, after = saved["state_dicts"]["loss_module"], resumed["state_dicts"]["loss_module"]
     critic_weights = [key for key, value in before.items() if key.startswith("qvalue_network_params.")
