@@ -37,6 +37,7 @@ HEADER = ("seed", "agent", "final success", "success over all evaluations", "fir
           "training episodes cut once active", "cut step: median (10th–90th pct.)",
           "replay quadrants at the last snapshot (" + ", ".join(QUADRANTS) + ")")
 LAST_TRAINING_EPISODES = 50
+PLANNED_SEEDS, SEEDS_NEEDED = 5, 4  # the large maze runs only if LEAST succeeds more often in 4 of the 5 seeds
 
 
 def _maze_size(task: str) -> str:
@@ -123,9 +124,45 @@ def seed_rows(runs_dir: Path) -> list[list[str]]:
     return rows
 
 
+def large_maze_condition(rows: list[list[str]], planned: int = PLANNED_SEEDS, needed: int = SEEDS_NEEDED) -> str:
+    """Whether the large maze is to be run: LEAST's final success above vanilla's in ``needed`` of ``planned`` seeds.
+
+    Counts the seeds where it is, by the final success and by the success over all evaluations,
+    and says whether the condition is met, can no longer be met, or is still open.
+
+    Examples:
+        >>> tied = [["0", "SAC", "0 %", "0.0 %"], ["0", "SAC+LEAST", "0 %", "0.0 %"]]
+        >>> above = [["1", "SAC", "60 %", "37.3 %"], ["1", "SAC+LEAST", "70 %", "51.5 %"]]
+        >>> large_maze_condition(tied).split(": ")[0]  # 4 seeds to run, 4 needed
+        'still open'
+        >>> large_maze_condition(tied + tied).split(": ")[0]  # at most 3 of 5 now
+        'not met'
+        >>> large_maze_condition(above * 4).split(": ")[0]
+        'met'
+    """
+    def percent(cell: str) -> float:
+        return float(cell.removesuffix(" %"))
+
+    pairs = [(rows[i], rows[i + 1]) for i in range(0, len(rows) - 1, 2)]
+    final = sum(percent(least[2]) > percent(vanilla[2]) for vanilla, least in pairs)
+    overall = sum(percent(least[3]) > percent(vanilla[3]) for vanilla, least in pairs)
+    remaining = planned - len(pairs)
+    if final >= needed:
+        decision = "met"
+    elif final + remaining < needed:
+        decision = "not met"
+    else:
+        decision = "still open"
+    return (f"{decision}: LEAST's final success is above vanilla's in {final} of {len(pairs)} seeds run "
+            f"({remaining} of {planned} to run; the large maze needs {needed} of {planned}); "
+            f"by the success over all evaluations, in {overall} of {len(pairs)}")
+
+
 def table(runs_dir: Path) -> str:
+    rows = seed_rows(runs_dir)
     lines = ["| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
-    lines += ["| " + " | ".join(row) + " |" for row in seed_rows(runs_dir)]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    lines += ["", f"The large maze's condition: {large_maze_condition(rows)}."]
     return "\n".join(lines)
 
 

@@ -439,3 +439,7 @@ def test_the_maze_seed_table_reads_the_committed_runs():
     assert least[11] == "200,000: 0.404, 0.186, 0.234, 0.176"
     # seed 0: both trapped, LEAST never cut
     assert rows[("0", "SAC+LEAST")][7:11] == ["100 %", "100 %", "0 of 3,200 (0.0 %)", "—"]
+    # seeds 0-2 tie on final success, so 4 of 5 is out of reach: the large maze is not run
+    condition = maze_seeds.large_maze_condition(maze_seeds.seed_rows(ROOT / "results" / "pointmaze_small"))
+    assert condition.startswith("not met: ") and "the large maze needs 4 of 5" in condition
+    assert maze_seeds.large_maze_condition([], planned=5, needed=4).startswith("still open: ")
