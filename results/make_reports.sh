@@ -33,6 +33,9 @@ echo "[make_reports] wrote results/hopper_td3/stop_rule_diagnosis.md"
 if all_done results/halfcheetah_td3; then
   $PY results/diagnose_stop_rule.py results/halfcheetah_td3/least_seed* > results/halfcheetah_td3/stop_rule_diagnosis.md
 fi
+if [[ -d results/walker2d_td3 ]] && all_done results/walker2d_td3; then
+  $PY results/diagnose_stop_rule.py results/walker2d_td3/least_seed* > results/walker2d_td3/stop_rule_diagnosis.md
+fi
 if all_done results/pointmaze_small; then
   $PY results/diagnose_stop_rule.py results/pointmaze_small/least_seed* > results/pointmaze_small/stop_rule_diagnosis.md
   # Q̂ against the step's median in the start and end sets (the end set is exported once from the last checkpoint)
