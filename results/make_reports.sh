@@ -41,8 +41,9 @@ if all_done results/pointmaze_small; then
   # Q̂ against the step's median in the start and end sets (the end set is exported once from the last checkpoint)
   $PY results/maze_trap_analysis.py results/pointmaze_small/least_seed* > results/pointmaze_small/trap_analysis.md
 fi
-# §3d's per-seed table: every seed whose vanilla and LEAST runs are both finished.
+# The per-seed tables (§3d, §4): every seed whose vanilla and LEAST runs are both finished.
 $PY results/maze_seeds.py results/pointmaze_small --write
+if [[ -d results/walker2d_td3 ]]; then $PY results/mujoco_seeds.py results/walker2d_td3 --write walker2d-seeds; fi
 # The diagnosis run (maze-early: LEAST from 8k on a seed outside 0-4): its report and its sets' ratios.
 if [[ -d results/pointmaze_small_early ]] && all_done results/pointmaze_small_early; then
   report results/pointmaze_small_early

@@ -16,22 +16,31 @@ from __future__ import annotations
 
 import argparse
 import math
-import re
 import sys
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+sys.path[:0] = [str(ROOT), str(ROOT / "results")]  # the package, and results/run_pairs.py
 
-from torchrl_least.analysis import QUADRANTS, quadrant_fractions, read_eval_positions, read_snapshot  # noqa: E402
+from run_pairs import (  # noqa: E402
+    cut_steps_text,
+    finished_pairs,
+    percent,
+    quadrants_text,
+    seed_splits,
+    start_frame,
+    write_readme_block,
+)
+
+from torchrl_least.analysis import QUADRANTS, read_eval_positions  # noqa: E402
 from torchrl_least.envs.maze_scores import in_trap, l2_score  # noqa: E402
-from torchrl_least.report import find_runs, score_metric  # noqa: E402
-from torchrl_least.training.diagnostics import STOP_STEPS_FILE, read_stop_steps  # noqa: E402
+from torchrl_least.report import score_metric  # noqa: E402
+from torchrl_least.report.tables import table as markdown_table  # noqa: E402
 from torchrl_least.training.episode_log import read_train_episodes  # noqa: E402
 
-START, END = "<!-- maze-seeds:start -->", "<!-- maze-seeds:end -->"
+MARKERS = "maze-seeds"  # results/README.md's <!-- maze-seeds:start --> ... <!-- maze-seeds:end -->
 HEADER = ("seed", "agent", "final success", "success over all evaluations", "first evaluation with a success",
           "final path score", "final L2 score", "final evals in the trap", "last 50 training episodes in the trap",
           "training episodes cut once active", "cut step: median (10th–90th pct.)",
@@ -44,20 +53,6 @@ def _maze_size(task: str) -> str:
     if not task.startswith("pointmaze-"):
         raise ValueError(f"not a maze task: {task!r}")
     return task.removeprefix("pointmaze-")
-
-
-def _snapshot(run) -> tuple[int, dict[str, np.ndarray]] | None:
-    """The run's last ``least_snapshot_<frame>.npz`` (frame, arrays), or ``None``."""
-    found = {int(path.stem.rsplit("_", 1)[1]): path for path in run.path.glob("least_snapshot_*.npz")
-             if path.stem.rsplit("_", 1)[1].isdigit()}
-    if not found:
-        return None
-    frame = max(found)
-    return frame, read_snapshot(found[frame])
-
-
-def _percent(value: float, digits: int = 0) -> str:
-    return "—" if math.isnan(value) else f"{100 * value:.{digits}f} %"
 
 
 def run_row(run, start: float, splits: tuple[float, float] | None) -> list[str]:
@@ -78,49 +73,21 @@ def run_row(run, start: float, splits: tuple[float, float] | None) -> list[str]:
     if run.least:
         after = episodes["frames"] > start
         cut = episodes["cut"][after].astype(bool)
-        cut_text = f"{cut.sum():,} of {after.sum():,} ({_percent(cut.mean() if cut.size else math.nan, 1)})"
-        counts = read_stop_steps(run.path / STOP_STEPS_FILE) if (run.path / STOP_STEPS_FILE).exists() else None
-        if counts is not None and counts.sum() > 0:
-            # the step at which the rule cut (0-based), as the report's histogram counts it
-            steps = np.repeat(np.arange(counts.size), counts.astype(np.int64))
-            low, median, high = np.percentile(steps, [10, 50, 90])
-            steps_text = f"{median:.0f} ({low:.0f}–{high:.0f})"
-    quadrants_text = "—"
-    snapshot = _snapshot(run)
-    if snapshot is not None and splits is not None:
-        frame, arrays = snapshot
-        fractions = quadrant_fractions(arrays["q"], arrays["td_error"], *splits)
-        quadrants_text = f"{frame:,}: " + ", ".join(f"{f:.3f}" for f in fractions)
+        cut_text = f"{cut.sum():,} of {after.sum():,} ({percent(cut.mean() if cut.size else math.nan, 1)})"
+        steps_text = cut_steps_text(run)
     agent = "SAC+LEAST" if run.least else "SAC"
-    return [str(run.seed), agent, _percent(success[-1, 1]), _percent(success[:, 1].mean(), 1), first_text,
-            f"{score[-1, 1]:.1f}", f"{l2_score(final_xy, size).mean():.1f}", _percent(in_trap(final_xy, size).mean()),
-            _percent(in_trap(train_xy, size).mean()), cut_text, steps_text, quadrants_text]
+    return [str(run.seed), agent, percent(success[-1, 1]), percent(success[:, 1].mean(), 1), first_text,
+            f"{score[-1, 1]:.1f}", f"{l2_score(final_xy, size).mean():.1f}", percent(in_trap(final_xy, size).mean()),
+            percent(in_trap(train_xy, size).mean()), cut_text, steps_text, quadrants_text(run, splits)]
 
 
 def seed_rows(runs_dir: Path) -> list[list[str]]:
     """Rows for every seed with a finished vanilla and a finished LEAST run, vanilla first."""
-    runs = [run for run in find_runs(runs_dir)[0] if (run.path / "DONE").exists()]
-    by_seed: dict[int, dict[bool, object]] = {}
-    for run in runs:
-        _maze_size(run.task)
-        if run.least in by_seed.setdefault(run.seed, {}):
-            raise ValueError(f"two finished {'LEAST' if run.least else 'vanilla'} runs of seed {run.seed} "
-                             f"under {runs_dir}")
-        by_seed[run.seed][run.least] = run
     rows = []
-    for seed in sorted(by_seed):
-        pair = by_seed[seed]
-        if set(pair) != {False, True}:
-            continue
-        least = pair[True]
-        start = float(least.config.get("least.start_frames") or 0)
-        snapshot = _snapshot(least)
-        splits = None
-        if snapshot is not None:
-            q, td_error = snapshot[1]["q"], snapshot[1]["td_error"]
-            finite = np.isfinite(q) & np.isfinite(td_error)
-            splits = float(q[finite].mean()), float(td_error[finite].mean())
-        rows += [run_row(pair[False], start, splits), run_row(least, start, splits)]
+    for vanilla, least in finished_pairs(runs_dir):
+        _maze_size(least.task)
+        start, splits = start_frame(least), seed_splits(least)
+        rows += [run_row(vanilla, start, splits), run_row(least, start, splits)]
     return rows
 
 
@@ -160,9 +127,7 @@ def large_maze_condition(rows: list[list[str]], planned: int = PLANNED_SEEDS, ne
 
 def table(runs_dir: Path) -> str:
     rows = seed_rows(runs_dir)
-    lines = ["| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
-    lines += ["| " + " | ".join(row) + " |" for row in rows]
-    lines += ["", f"The large maze's condition: {large_maze_condition(rows)}."]
+    lines = markdown_table(HEADER, rows) + ["", f"The large maze's condition: {large_maze_condition(rows)}."]
     return "\n".join(lines)
 
 
@@ -175,13 +140,7 @@ def main() -> int:
     if not args.write:
         print(text)
         return 0
-    readme = ROOT / "results" / "README.md"
-    content = readme.read_text()
-    if START not in content or END not in content:
-        raise SystemExit(f"results/README.md has no {START} ... {END} markers")
-    content = re.sub(re.escape(START) + ".*?" + re.escape(END), lambda _: f"{START}\n{text}\n{END}", content,
-                     flags=re.S)
-    readme.write_text(content)
+    write_readme_block(MARKERS, text)
     print("[maze_seeds] wrote the per-seed table into results/README.md")
     return 0
 

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import re
 import sys
 from pathlib import Path
 
@@ -31,6 +30,8 @@ sys.path.insert(0, str(ROOT))
 from torchrl_least.analysis import group_curve, iqm_interval, normalize_scores, sample_efficiency  # noqa: E402
 from torchrl_least.report import find_runs, group_runs, score_metric, vanilla_of  # noqa: E402
 from torchrl_least.report.runs import final_score  # noqa: E402
+from torchrl_least.report.tables import replace_block  # noqa: E402
+from torchrl_least.report.tables import table as markdown_table  # noqa: E402
 from torchrl_least.training.episode_log import read_train_episodes  # noqa: E402
 
 # (folder, task, algorithm label, budget, planned seeds, the LEAST group's label)
@@ -40,7 +41,7 @@ EXPERIMENTS = (
     ("results/hopper_td3", "Hopper-v5", "TD3", 300_000, 3, "TD3+LEAST"),
     ("results/halfcheetah_td3", "HalfCheetah-v5", "TD3", 300_000, 3, "TD3+LEAST"),
 )
-START, END = "<!-- verdict:start -->", "<!-- verdict:end -->"
+MARKERS = "verdict"  # results/README.md's <!-- verdict:start --> ... <!-- verdict:end -->
 
 
 def _finished(run) -> bool:
@@ -129,9 +130,7 @@ def table() -> str:
     header = ["task", "algorithm", "frames", "seeds", "vanilla final IQM [95 % CI]", "LEAST final IQM [95 % CI]",
               "frames to vanilla's best: vanilla vs LEAST (ratio)", "final success (maze)",
               "training episodes cut once active", "did LEAST help here?"]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(row) + " |" for row in verdict_rows()]
-    return "\n".join(lines)
+    return "\n".join(markdown_table(header, verdict_rows()))
 
 
 def main() -> int:
@@ -143,11 +142,7 @@ def main() -> int:
         print(text)
         return 0
     readme = ROOT / "results" / "README.md"
-    content = readme.read_text()
-    if START not in content:
-        raise SystemExit(f"results/README.md has no {START} ... {END} markers")
-    content = re.sub(re.escape(START) + ".*?" + re.escape(END), f"{START}\n{text}\n{END}", content, flags=re.S)
-    readme.write_text(content)
+    readme.write_text(replace_block(readme.read_text(), MARKERS, text))
     print("[verdict] wrote the table into results/README.md")
     return 0
 

@@ -407,13 +407,18 @@ def test_a_run_resumed_without_its_buffer_is_marked(runs_dir, tmp_path):
     assert "resumed without their replay buffer" in text and f"`sweep/{run_path.name}`: at 3,000 frames" in text
 
 
-def test_the_verdict_table_reads_the_committed_runs():
-    """results/verdict.py: the Hopper row is the README's §1 numbers, read from the committed run folders."""
+def _load_results_script(name: str):
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("verdict", ROOT / "results" / "verdict.py")
-    verdict = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(verdict)
+    spec = importlib.util.spec_from_file_location(name, ROOT / "results" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_verdict_table_reads_the_committed_runs():
+    """results/verdict.py: the Hopper row is the README's §1 numbers, read from the committed run folders."""
+    verdict = _load_results_script("verdict")
     rows = {row[0]: row for row in verdict.verdict_rows()}
     hopper = rows["Hopper-v5"]
     assert hopper[3] == "3 of 3" and hopper[4] == "0.402 [0.252, 0.648]" and hopper[5] == "0.330 [0.152, 0.465]"
@@ -424,11 +429,7 @@ def test_the_verdict_table_reads_the_committed_runs():
 
 def test_the_maze_seed_table_reads_the_committed_runs():
     """results/maze_seeds.py: seed 1 of the small maze gives §3d's numbers, read from its run folders."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("maze_seeds", ROOT / "results" / "maze_seeds.py")
-    maze_seeds = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(maze_seeds)
+    maze_seeds = _load_results_script("maze_seeds")
     rows = {(row[0], row[1]): row for row in maze_seeds.seed_rows(ROOT / "results" / "pointmaze_small")}
     assert {("0", "SAC"), ("0", "SAC+LEAST"), ("1", "SAC"), ("1", "SAC+LEAST")} <= set(rows)
     assert all(len(row) == len(maze_seeds.HEADER) for row in rows.values())
@@ -443,3 +444,32 @@ def test_the_maze_seed_table_reads_the_committed_runs():
     condition = maze_seeds.large_maze_condition(maze_seeds.seed_rows(ROOT / "results" / "pointmaze_small"))
     assert condition.startswith("not met: ") and "the large maze needs 4 of 5" in condition
     assert maze_seeds.large_maze_condition([], planned=5, needed=4).startswith("still open: ")
+
+
+def test_the_mujoco_seed_table_reads_the_committed_runs():
+    """results/mujoco_seeds.py: HalfCheetah's finals are §2's hand-typed ones; Walker2d seed 0's cuts the verdict's."""
+    mujoco_seeds = _load_results_script("mujoco_seeds")
+    cheetah = {(row[0], row[1]): row for row in mujoco_seeds.seed_rows(ROOT / "results" / "halfcheetah_td3")}
+    assert len(cheetah) == 6 and all(len(row) == len(mujoco_seeds.HEADER) for row in cheetah.values())
+    assert [cheetah[(seed, "TD3")][2] for seed in "012"] == ["8,452", "8,362", "7,209"]
+    assert [cheetah[(seed, "TD3+LEAST")][2] for seed in "012"] == ["8,280", "8,435", "7,037"]
+    assert [cheetah[(seed, "TD3")][3].split(" ")[0] for seed in "012"] == ["8,452", "8,389", "7,209"]
+    # §2: the shadow view would cut 3.9 % of the evaluation episodes, the mean over the three seeds
+    shares = [float(cheetah[(seed, "TD3+LEAST")][10].removesuffix(" %")) for seed in "012"]
+    assert abs(np.mean(shares) - 3.9) < 0.05
+    assert cheetah[("0", "TD3")][5:7] == ["—", "—"]  # vanilla: no cut columns
+    walker = {(row[0], row[1]): row for row in mujoco_seeds.seed_rows(ROOT / "results" / "walker2d_td3")}
+    least = walker[("0", "TD3+LEAST")]
+    assert least[2] == "2,971" and least[5] == "466 of 720 (64.7 %)" and least[6] == "169 (73–451)"
+    assert walker[("0", "TD3")][3] == "1,830 (260,000)" and least[4] == "280,000"
+
+
+def test_a_readme_block_needs_its_two_markers():
+    from torchrl_least.report.tables import replace_block
+
+    content = "intro\n<!-- seeds:start -->\nold\n<!-- seeds:end -->\nafter"
+    assert replace_block(content, "seeds", "a \\1 b") == "intro\n<!-- seeds:start -->\na \\1 b\n<!-- seeds:end -->\nafter"
+    with pytest.raises(ValueError, match="one <!-- other:start -->"):
+        replace_block(content, "other", "new")
+    with pytest.raises(ValueError, match="found 2 start"):
+        replace_block(content + "\n<!-- seeds:start -->", "seeds", "new")

@@ -20,10 +20,13 @@ from torchrl_least.training.snapshots import SNAPSHOT_GLOB
 
 __all__ = [
     "quadrants_section",
+    "snapshot_means",
+    "snapshot_paths",
 ]
 
 
-def _snapshots(run: Run) -> dict[int, Path]:
+def snapshot_paths(run: Run) -> dict[int, Path]:
+    """The run's ``least_snapshot_<frame>.npz`` files by frame (empty when it wrote none)."""
     found = {}
     for path in run.path.glob(SNAPSHOT_GLOB):
         try:
@@ -41,7 +44,7 @@ def quadrants_section(groups: Sequence[Group], out: Path, frame: int | None = No
     lines = ["## Replay-buffer quadrants (Q̂ vs TD error)", ""]
     panels, rows = [], []
     for task, task_groups in by_task(groups).items():
-        with_snapshots = [(g, [_snapshots(run) for run in g.runs]) for g in task_groups]
+        with_snapshots = [(g, [snapshot_paths(run) for run in g.runs]) for g in task_groups]
         with_snapshots = [(g, snaps) for g, snaps in with_snapshots if any(snaps)]
         if not with_snapshots:
             continue
@@ -52,7 +55,7 @@ def quadrants_section(groups: Sequence[Group], out: Path, frame: int | None = No
             if group.label not in loaded:
                 continue
             reference = _split_reference(group, [g for g, _ in with_snapshots if g.label in loaded], groups)
-            splits = _means(loaded[reference])
+            splits = snapshot_means(loaded[reference])
             fractions = np.array([quadrant_fractions(s["q"], s["td_error"], *splits) for s in loaded[group.label]])
             panels.append((task, group.label, loaded[group.label], splits, fractions.mean(0), reference))
             rows.append([task, group.label, f"{chosen:,}", len(fractions), reference,
@@ -94,7 +97,7 @@ def _split_reference(group: Group, with_snapshots: Sequence[Group], groups: Sequ
     return (paired or least or [group])[0].label
 
 
-def _means(snapshots: Sequence[Mapping[str, np.ndarray]]) -> tuple[float, float]:
+def snapshot_means(snapshots: Sequence[Mapping[str, np.ndarray]]) -> tuple[float, float]:
     """The means of Q̂ and of the TD error over the finite pairs of ``snapshots`` (pooled)."""
     q = np.concatenate([s["q"] for s in snapshots])
     td_error = np.concatenate([s["td_error"] for s in snapshots])

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 
 import numpy as np
 
 __all__ = [
+    "replace_block",
     "table",
 ]
 
@@ -35,3 +37,22 @@ def table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
     """A markdown table's lines."""
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     return lines + ["| " + " | ".join(str(cell) for cell in row) + " |" for row in rows]
+
+
+def replace_block(content: str, name: str, block: str) -> str:
+    """``content`` with the text between its ``<!-- NAME:start -->`` and ``<!-- NAME:end -->`` markers set to ``block``.
+
+    How results/README.md keeps tables that scripts read from the run folders: the prose around
+    the markers is hand-written, the block between them is rewritten on every rebuild.
+
+    Examples:
+        >>> replace_block("a\\n<!-- t:start -->\\nold\\n<!-- t:end -->\\nb", "t", "new")
+        'a\\n<!-- t:start -->\\nnew\\n<!-- t:end -->\\nb'
+    """
+    start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
+    if content.count(start) != 1 or content.count(end) != 1:
+        raise ValueError(f"expected one {start} ... {end} pair of markers, found {content.count(start)} start "
+                         f"and {content.count(end)} end markers")
+    # a function as the replacement: the block is inserted as it is (a backslash in it is not an escape)
+    return re.sub(re.escape(start) + ".*?" + re.escape(end), lambda _: f"{start}\n{block}\n{end}", content,
+                  flags=re.S)
