@@ -24,15 +24,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "results")]  # the package, and results/run_pairs.py
 
-from run_pairs import (  # noqa: E402
-    cut_steps_text,
-    finished_pairs,
-    percent,
-    quadrants_text,
-    seed_splits,
-    start_frame,
-    write_readme_block,
-)
+import run_pairs  # noqa: E402
 
 from torchrl_least.analysis import QUADRANTS, read_eval_positions  # noqa: E402
 from torchrl_least.envs.maze_scores import in_trap, l2_score  # noqa: E402
@@ -69,24 +61,25 @@ def run_row(run, start: float, splits: tuple[float, float] | None) -> list[str]:
     final_xy = positions[positions[:, 0] == positions[:, 0].max(), 2:]
     episodes = read_train_episodes(run.path)
     train_xy = np.stack([episodes["x"], episodes["y"]], axis=-1)[-LAST_TRAINING_EPISODES:]
+    percent = run_pairs.percent
     cut_text = steps_text = "—"
     if run.least:
         after = episodes["frames"] > start
         cut = episodes["cut"][after].astype(bool)
         cut_text = f"{cut.sum():,} of {after.sum():,} ({percent(cut.mean() if cut.size else math.nan, 1)})"
-        steps_text = cut_steps_text(run)
+        steps_text = run_pairs.cut_steps_text(run)
     agent = "SAC+LEAST" if run.least else "SAC"
     return [str(run.seed), agent, percent(success[-1, 1]), percent(success[:, 1].mean(), 1), first_text,
             f"{score[-1, 1]:.1f}", f"{l2_score(final_xy, size).mean():.1f}", percent(in_trap(final_xy, size).mean()),
-            percent(in_trap(train_xy, size).mean()), cut_text, steps_text, quadrants_text(run, splits)]
+            percent(in_trap(train_xy, size).mean()), cut_text, steps_text, run_pairs.quadrants_text(run, splits)]
 
 
 def seed_rows(runs_dir: Path) -> list[list[str]]:
     """Rows for every seed with a finished vanilla and a finished LEAST run, vanilla first."""
     rows = []
-    for vanilla, least in finished_pairs(runs_dir):
+    for vanilla, least in run_pairs.finished_pairs(runs_dir):
         _maze_size(least.task)
-        start, splits = start_frame(least), seed_splits(least)
+        start, splits = run_pairs.start_frame(least), run_pairs.seed_splits(least)
         rows += [run_row(vanilla, start, splits), run_row(least, start, splits)]
     return rows
 
@@ -140,7 +133,7 @@ def main() -> int:
     if not args.write:
         print(text)
         return 0
-    write_readme_block(MARKERS, text)
+    run_pairs.write_readme_block(MARKERS, text)
     print("[maze_seeds] wrote the per-seed table into results/README.md")
     return 0
 

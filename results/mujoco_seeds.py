@@ -25,22 +25,14 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "results")]  # the package, and results/run_pairs.py
 
-from run_pairs import (  # noqa: E402
-    cut_steps_text,
-    finished_pairs,
-    percent,
-    quadrants_text,
-    seed_splits,
-    start_frame,
-    write_readme_block,
-)
+import run_pairs  # noqa: E402
 
 from torchrl_least.analysis import QUADRANTS  # noqa: E402
 from torchrl_least.report.tables import table as markdown_table  # noqa: E402
 from torchrl_least.training.episode_log import read_train_episodes  # noqa: E402
 
-HEADER = ("seed", "agent", "final return", "best evaluation (frame)", "first evaluation at the seed's vanilla best",
-          "training episodes cut once active", "cut step: median (10th–90th pct.)",
+HEADER = ("seed", "agent", "final return", "best evaluation (frame)",
+          "first evaluation at the seed's vanilla best", "training episodes cut once active", "cut step: median (10th–90th pct.)",
           "steps per training episode, before → after LEAST's start", "β once active: mean (max)",
           "σ once active: mean", "eval episodes the shadow view would cut", "return of the would-cut / kept",
           "replay quadrants at the last snapshot (" + ", ".join(QUADRANTS) + ")")
@@ -66,6 +58,7 @@ def run_row(run, start: float, vanilla_best: float, splits: tuple[float, float] 
     reached = returns[returns[:, 1] >= vanilla_best, 0]
     reached_text = f"{reached.min():,.0f}" if reached.size else "not reached"
     episodes = read_train_episodes(run.path)
+    percent = run_pairs.percent
     cut_text = lengths_text = "—"
     if episodes is not None and len(episodes["length"]):
         after = episodes["frames"] > start
@@ -75,24 +68,26 @@ def run_row(run, start: float, vanilla_best: float, splits: tuple[float, float] 
             cut_text = f"{cut.sum():,} of {after.sum():,} ({percent(cut.mean() if cut.size else math.nan, 1)})"
     least_cells = ["—"] * 5
     if run.least:
+        beta = mean_after(run, "least/stop_rate", start), mean_after(run, "least/stop_rate", start, np.nanmax)
         least_cells = [
-            cut_steps_text(run),
-            f"{mean_after(run, 'least/stop_rate', start):.2f} ({mean_after(run, 'least/stop_rate', start, np.nanmax):.2f})",
+            run_pairs.cut_steps_text(run),
+            f"{beta[0]:.2f} ({beta[1]:.2f})",
             f"{mean_after(run, 'train/sigma', start):.3f}",
             percent(mean_after(run, "eval/would_cut_fraction", start), 1),
             f"{_number(mean_after(run, 'eval/would_cut_return', start))} / "
             f"{_number(mean_after(run, 'eval/kept_return', start))}",
         ]
     agent = f"{run.algorithm.upper()}+LEAST" if run.least else run.algorithm.upper()
-    return [str(run.seed), agent, f"{returns[-1, 1]:,.0f}", f"{returns[best, 1]:,.0f} ({returns[best, 0]:,.0f})",
-            reached_text, cut_text, least_cells[0], lengths_text, *least_cells[1:], quadrants_text(run, splits)]
+    best_text = f"{returns[best, 1]:,.0f} ({returns[best, 0]:,.0f})"
+    return [str(run.seed), agent, f"{returns[-1, 1]:,.0f}", best_text, reached_text, cut_text, least_cells[0],
+            lengths_text, *least_cells[1:], run_pairs.quadrants_text(run, splits)]
 
 
 def seed_rows(runs_dir: Path) -> list[list[str]]:
     """Rows for every seed with a finished vanilla and a finished LEAST run, vanilla first."""
     rows = []
-    for vanilla, least in finished_pairs(runs_dir):
-        start, splits = start_frame(least), seed_splits(least)
+    for vanilla, least in run_pairs.finished_pairs(runs_dir):
+        start, splits = run_pairs.start_frame(least), run_pairs.seed_splits(least)
         vanilla_best = float(vanilla.scalars["eval/episode_return"][:, 1].max())
         rows += [run_row(vanilla, start, vanilla_best, splits), run_row(least, start, vanilla_best, splits)]
     return rows
@@ -113,7 +108,7 @@ def main() -> int:
     if not args.write:
         print(text)
         return 0
-    write_readme_block(args.write, text)
+    run_pairs.write_readme_block(args.write, text)
     print(f"[mujoco_seeds] wrote {args.runs_dir.name}'s per-seed table into results/README.md")
     return 0
 

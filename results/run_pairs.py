@@ -74,7 +74,8 @@ def quadrants_text(run: Run, splits: tuple[float, float] | None) -> str:
     if snapshot is None or splits is None:
         return "—"
     frame, arrays = snapshot
-    return f"{frame:,}: " + ", ".join(f"{f:.3f}" for f in quadrant_fractions(arrays["q"], arrays["td_error"], *splits))
+    fractions = quadrant_fractions(arrays["q"], arrays["td_error"], *splits)
+    return f"{frame:,}: " + ", ".join(f"{fraction:.3f}" for fraction in fractions)
 
 
 def cut_steps_text(run: Run) -> str:
