@@ -15,7 +15,6 @@ results/README.md between its ``maze-seeds`` markers; ``results/make_reports.sh`
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 
@@ -64,10 +63,7 @@ def run_row(run, start: float, splits: tuple[float, float] | None) -> list[str]:
     percent = run_pairs.percent
     cut_text = steps_text = "—"
     if run.least:
-        after = episodes["frames"] > start
-        cut = episodes["cut"][after].astype(bool)
-        cut_text = f"{cut.sum():,} of {after.sum():,} ({percent(cut.mean() if cut.size else math.nan, 1)})"
-        steps_text = run_pairs.cut_steps_text(run)
+        cut_text, steps_text = run_pairs.cuts_text(episodes, start), run_pairs.cut_steps_text(run)
     agent = "SAC+LEAST" if run.least else "SAC"
     return [str(run.seed), agent, percent(success[-1, 1]), percent(success[:, 1].mean(), 1), first_text,
             f"{score[-1, 1]:.1f}", f"{l2_score(final_xy, size).mean():.1f}", percent(in_trap(final_xy, size).mean()),

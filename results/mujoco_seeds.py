@@ -64,8 +64,7 @@ def run_row(run, start: float, vanilla_best: float, splits: tuple[float, float] 
         after = episodes["frames"] > start
         lengths_text = f"{_number(episodes['length'][~after].mean())} → {_number(episodes['length'][after].mean())}"
         if run.least:
-            cut = episodes["cut"][after].astype(bool)
-            cut_text = f"{cut.sum():,} of {after.sum():,} ({percent(cut.mean() if cut.size else math.nan, 1)})"
+            cut_text = run_pairs.cuts_text(episodes, start)
     least_cells = ["—"] * 5
     if run.least:
         beta = mean_after(run, "least/stop_rate", start), mean_after(run, "least/stop_rate", start, np.nanmax)

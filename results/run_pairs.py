@@ -89,6 +89,13 @@ def cut_steps_text(run: Run) -> str:
     return f"{median:.0f} ({low:.0f}–{high:.0f})"
 
 
+def cuts_text(episodes: dict[str, np.ndarray], start: float) -> str:
+    """``N of M (x %)``: the training episodes cut among those that ended after ``start`` (``train_episodes.csv``)."""
+    after = episodes["frames"] > start
+    cut = episodes["cut"][after].astype(bool)
+    return f"{cut.sum():,} of {after.sum():,} ({percent(cut.mean() if cut.size else math.nan, 1)})"
+
+
 def write_readme_block(name: str, text: str) -> None:
     """Put ``text`` between results/README.md's ``<!-- NAME:start -->`` and ``<!-- NAME:end -->`` markers."""
     README.write_text(replace_block(README.read_text(), name, text))
