@@ -28,6 +28,7 @@ sys.path[:0] = [str(ROOT), str(ROOT / "results")]  # the package, and results/ru
 import run_pairs  # noqa: E402
 
 from torchrl_least.analysis import QUADRANTS  # noqa: E402
+from torchrl_least.report.cuts import mean_after  # noqa: E402
 from torchrl_least.report.tables import table as markdown_table  # noqa: E402
 from torchrl_least.training.episode_log import read_train_episodes  # noqa: E402
 
@@ -36,15 +37,6 @@ HEADER = ("seed", "agent", "final return", "best evaluation (frame)",
           "steps per training episode, before → after LEAST's start", "β once active: mean (max)",
           "σ once active: mean", "eval episodes the shadow view would cut", "return of the would-cut / kept",
           "replay quadrants at the last snapshot (" + ", ".join(QUADRANTS) + ")")
-
-
-def mean_after(run, metric: str, start: float, reduce=np.nanmean) -> float:
-    """``reduce`` of ``metric``'s logged values from frame ``start`` on (NaN when none are), as the report takes them."""
-    values = run.scalars.get(metric)
-    if values is None:
-        return math.nan
-    values = values[values[:, 0] >= start, 1]
-    return float(reduce(values)) if np.isfinite(values).any() else math.nan
 
 
 def _number(value: float, digits: int = 0) -> str:
@@ -67,14 +59,14 @@ def run_row(run, start: float, vanilla_best: float, splits: tuple[float, float] 
             cut_text = run_pairs.cuts_text(episodes, start)
     least_cells = ["—"] * 5
     if run.least:
-        beta = mean_after(run, "least/stop_rate", start), mean_after(run, "least/stop_rate", start, np.nanmax)
+        beta = mean_after(run, "least/stop_rate", start, np.nanmean), mean_after(run, "least/stop_rate", start, np.nanmax)
         least_cells = [
             run_pairs.cut_steps_text(run),
             f"{beta[0]:.2f} ({beta[1]:.2f})",
-            f"{mean_after(run, 'train/sigma', start):.3f}",
-            percent(mean_after(run, "eval/would_cut_fraction", start), 1),
-            f"{_number(mean_after(run, 'eval/would_cut_return', start))} / "
-            f"{_number(mean_after(run, 'eval/kept_return', start))}",
+            f"{mean_after(run, 'train/sigma', start, np.nanmean):.3f}",
+            percent(mean_after(run, "eval/would_cut_fraction", start, np.nanmean), 1),
+            f"{_number(mean_after(run, 'eval/would_cut_return', start, np.nanmean))} / "
+            f"{_number(mean_after(run, 'eval/kept_return', start, np.nanmean))}",
         ]
     agent = f"{run.algorithm.upper()}+LEAST" if run.least else run.algorithm.upper()
     best_text = f"{returns[best, 1]:,.0f} ({returns[best, 0]:,.0f})"

@@ -89,11 +89,16 @@ def cut_steps_text(run: Run) -> str:
     return f"{median:.0f} ({low:.0f}–{high:.0f})"
 
 
+def cut_share(episodes: dict[str, np.ndarray], start: float) -> float:
+    """The share of the training episodes that ended after ``start`` that LEAST cut (NaN when none ended after it)."""
+    cut = episodes["cut"][episodes["frames"] > start]
+    return float(cut.mean()) if cut.size else math.nan
+
+
 def cuts_text(episodes: dict[str, np.ndarray], start: float) -> str:
     """``N of M (x %)``: the training episodes cut among those that ended after ``start`` (``train_episodes.csv``)."""
-    after = episodes["frames"] > start
-    cut = episodes["cut"][after].astype(bool)
-    return f"{cut.sum():,} of {after.sum():,} ({percent(cut.mean() if cut.size else math.nan, 1)})"
+    cut = episodes["cut"][episodes["frames"] > start].astype(bool)
+    return f"{cut.sum():,} of {cut.size:,} ({percent(cut_share(episodes, start), 1)})"
 
 
 def write_readme_block(name: str, text: str) -> None:

@@ -25,7 +25,9 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+sys.path[:0] = [str(ROOT), str(ROOT / "results")]  # the package, and results/run_pairs.py
+
+import run_pairs  # noqa: E402
 
 from torchrl_least.analysis import group_curve, iqm_interval, normalize_scores, sample_efficiency  # noqa: E402
 from torchrl_least.report import find_runs, group_runs, score_metric, vanilla_of  # noqa: E402
@@ -66,9 +68,9 @@ def _cut_share(group) -> float:
         start = float(run.config.get("least.start_frames") or 0)
         episodes = read_train_episodes(run.path)
         if episodes is not None and len(episodes["cut"]):
-            after = episodes["frames"] > start
-            if after.any():
-                shares.append(float(episodes["cut"][after].mean()))
+            share = run_pairs.cut_share(episodes, start)
+            if not math.isnan(share):
+                shares.append(share)
             continue
         logged = run.scalars.get("least/cut_fraction")
         if logged is not None and len(logged):

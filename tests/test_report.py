@@ -473,3 +473,27 @@ def test_a_readme_block_needs_its_two_markers():
         replace_block(content, "other", "new")
     with pytest.raises(ValueError, match="found 2 start"):
         replace_block(content + "\n<!-- seeds:start -->", "seeds", "new")
+
+
+def test_mean_after_takes_the_values_from_the_start_frame_on():
+    """report.cuts.mean_after: only frames >= start count, NaN when none is finite, any reduction."""
+    from torchrl_least.report.cuts import mean_after
+    from torchrl_least.report.runs import Run
+
+    logged = np.array([[0.0, 9.0], [100.0, 1.0], [200.0, np.nan], [300.0, 3.0]])
+    run = Run(path=ROOT, config={}, algorithm="TD3", scalars={"least/stop_rate": logged}, source="csv")
+    assert mean_after(run, "least/stop_rate", 100.0, np.nanmean) == 2.0
+    assert mean_after(run, "least/stop_rate", 100.0, np.nanmax) == 3.0
+    assert np.isnan(mean_after(run, "least/stop_rate", 100.0))  # the plain mean keeps a NaN
+    assert np.isnan(mean_after(run, "least/stop_rate", 400.0, np.nanmean))  # nothing logged after 400
+    assert np.isnan(mean_after(run, "train/sigma", 0.0))  # never logged
+
+
+def test_the_cut_share_counts_the_episodes_after_the_start():
+    """results/run_pairs.py: cut_share and its 'N of M' text count only episodes that ended after the start."""
+    run_pairs = _load_results_script("run_pairs")
+    episodes = {"frames": np.array([50, 100, 150, 200, 250]), "cut": np.array([1, 1, 0, 1, 0])}
+    assert run_pairs.cut_share(episodes, 100) == 1 / 3
+    assert run_pairs.cuts_text(episodes, 100) == "1 of 3 (33.3 %)"
+    assert np.isnan(run_pairs.cut_share(episodes, 250))
+    assert run_pairs.cuts_text(episodes, 250) == "0 of 0 (—)"

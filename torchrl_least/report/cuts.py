@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -102,13 +102,13 @@ def _start_frame(run: Run) -> float:
     return float(value) if isinstance(value, (int, float)) else 0.0
 
 
-def _mean_after(run: Run, metric: str, start: float) -> float:
-    """The mean of ``metric``'s logged values at frames ``>= start`` (NaN if none)."""
+def mean_after(run: Run, metric: str, start: float, reduce: Callable[[np.ndarray], float] = np.mean) -> float:
+    """``reduce`` (the mean by default) of ``metric``'s logged values at frames ``>= start``; NaN if none is finite."""
     values = run.scalars.get(metric)
     if values is None:
         return math.nan
     values = values[values[:, 0] >= start, 1]
-    return float(values.mean()) if values.size else math.nan
+    return float(reduce(values)) if np.isfinite(values).any() else math.nan
 
 
 def least_stats_section(groups: Sequence[Group], out: Path) -> list[str]:
@@ -125,14 +125,14 @@ def least_stats_section(groups: Sequence[Group], out: Path) -> list[str]:
         start = max(_start_frame(run) for g in least_groups for run in g.runs)
         for group in task_groups:
             length_before = [_mean_between(run, "train/episode_length", 0.0, start) for run in group.runs]
-            length_after = [_mean_after(run, "train/episode_length", start) for run in group.runs]
+            length_after = [mean_after(run, "train/episode_length", start) for run in group.runs]
             if not group.least:
                 rows.append([task, group.label, len(group.runs), "—", "—", "—", "—",
                              f"{_mean_std(length_before)} → {_mean_std(length_after)}", "—"])
                 continue
             finals = {metric: [final_score(run, metric) for run in group.runs]
                       for metric in ("least/stop_rate", "least/num_cuts", "least/frames_to_time_limit")}
-            cut_share = [_mean_after(run, "least/cut_fraction", start) for run in group.runs]
+            cut_share = [mean_after(run, "least/cut_fraction", start) for run in group.runs]
             median_step = [_run_median_cut_step(run) for run in group.runs]
             rows.append([task, group.label, len(group.runs), _mean_std(finals["least/stop_rate"]),
                          _mean_std(finals["least/num_cuts"]), _mean_std(cut_share), _mean_std(median_step),
@@ -170,7 +170,7 @@ def _run_median_cut_step(run: Run) -> float:
     counts = _stop_steps(run)
     if counts is not None and counts.sum() > 0:
         return float(histogram_median(counts))
-    return _mean_after(run, "least/median_cut_step", 0.0)
+    return mean_after(run, "least/median_cut_step", 0.0)
 
 
 def _stop_steps(run: Run) -> np.ndarray | None:
@@ -204,7 +204,7 @@ def cut_diagnostics_section(groups: Sequence[Group], out: Path) -> list[str]:
             if group.label not in with_shadow:
                 continue
             start = max(_start_frame(run) for run in group.runs)
-            means = {metric: [_mean_after(run, metric, start) for run in group.runs] for metric in SHADOW_METRICS}
+            means = {metric: [mean_after(run, metric, start) for run in group.runs] for metric in SHADOW_METRICS}
             evals = sum(int((run.scalars["eval/would_cut_fraction"][:, 0] >= start).sum())
                         for run in group.runs if "eval/would_cut_fraction" in run.scalars)
             shadow_rows.append([task, group.label, len(group.runs), evals,
