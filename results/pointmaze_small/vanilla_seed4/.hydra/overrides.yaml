@@ -1,0 +1,16 @@
+- env.name=pointmaze-small
+- collector.total_frames=200000
+- collector.init_random_frames=2000
+- collector.frames_per_batch=500
+- least.start_frames=40000
+- least.init_episodes=150
+- logger.eval_every=5000
+- logger.eval_episodes=10
+- logger.log_every=2
+- logger.snapshot_frames=[200000]
+- checkpoint.every=10000
+- num_threads=1
+- checkpoint.save_buffer=true
+- seed=4
+- least.enabled=false
+- logger.log_dir=results/pointmaze_small/vanilla_seed4
