@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -55,7 +56,9 @@ def ratio_summary(arrays) -> dict[str, float]:
     q, lengths = np.asarray(arrays["q"], np.float64), np.asarray(arrays["lengths"])
     real = np.arange(q.shape[1])[None, :] < lengths[:, None]  # steps the episodes really played
     q = np.where(real, q, np.nan)
-    with np.errstate(all="ignore"):
+    # Steps no stored episode reached have no median (NaN), and so no ratio: expected, not worth a warning.
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
         median = np.nanmedian(q, axis=0)
         ratio = q / median[None, :]
     values = ratio[np.isfinite(ratio) & (median[None, :] < 0)]
