@@ -14,7 +14,8 @@ from torchrl.objectives import DDPGLoss, LossModule, REDQLoss, SACLoss, TD3Loss
 from torchrl.objectives.utils import _vmap_func
 
 from torchrl_least.keys import LEAST_KEYS
-from torchrl_least.modules._fused import fused_actor_forward, fused_mlp_forward
+from torchrl_least.modules._fused import fused_mlp_forward
+from torchrl_least.modules._fused_actor import fused_actor_forward
 
 __all__ = ["LEASTValueHook"]
 

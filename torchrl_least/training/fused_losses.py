@@ -45,7 +45,8 @@ from torchrl.objectives import LossModule, REDQLoss, SACLoss, TD3Loss
 from torchrl.objectives.utils import distance_loss
 from torchrl.objectives.value import TD0Estimator
 
-from torchrl_least.modules._fused import _chain_forward, fused_actor_forward, fused_mlp_forward
+from torchrl_least.modules._fused import _chain_forward, fused_mlp_forward
+from torchrl_least.modules._fused_actor import fused_actor_forward
 
 __all__ = ["FusedREDQLoss", "FusedSACLoss", "FusedTD3Loss", "fuse_loss", "fusable"]
 
