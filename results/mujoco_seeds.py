@@ -59,14 +59,15 @@ def run_row(run, start: float, vanilla_best: float, splits: tuple[float, float] 
             cut_text = run_pairs.cuts_text(episodes, start)
     least_cells = ["—"] * 5
     if run.least:
-        beta = mean_after(run, "least/stop_rate", start, np.nanmean), mean_after(run, "least/stop_rate", start, np.nanmax)
+        def logged(metric: str, reduce=np.nanmean) -> float:  # a metric's logged values once LEAST is active
+            return mean_after(run, metric, start, reduce)
+
         least_cells = [
             run_pairs.cut_steps_text(run),
-            f"{beta[0]:.2f} ({beta[1]:.2f})",
-            f"{mean_after(run, 'train/sigma', start, np.nanmean):.3f}",
-            percent(mean_after(run, "eval/would_cut_fraction", start, np.nanmean), 1),
-            f"{_number(mean_after(run, 'eval/would_cut_return', start, np.nanmean))} / "
-            f"{_number(mean_after(run, 'eval/kept_return', start, np.nanmean))}",
+            f"{logged('least/stop_rate'):.2f} ({logged('least/stop_rate', np.nanmax):.2f})",
+            f"{logged('train/sigma'):.3f}",
+            percent(logged("eval/would_cut_fraction"), 1),
+            f"{_number(logged('eval/would_cut_return'))} / {_number(logged('eval/kept_return'))}",
         ]
     agent = f"{run.algorithm.upper()}+LEAST" if run.least else run.algorithm.upper()
     best_text = f"{returns[best, 1]:,.0f} ({returns[best, 0]:,.0f})"
