@@ -8,6 +8,8 @@
 #                 maze-early (the same maze, 40k frames, LEAST from 8k: the trial that cut right after
 #                   its start and then stopped, rerun on a seed outside 0-4 to keep its sets; a diagnosis)
 #     AGENT: least | vanilla          SEED: 0, 1, 2, ...
+#            cuts (LEAST cuts, sigma stays sigma*: noise.sigma_max = sigma_min) | noise (shadow: the
+#            would-cuts drive the noise schedule, nothing is cut): the 2 x 2 arms, walker2d only
 # The run goes to results/<experiment dir>/<agent>_seed<SEED>. Called again after a crash or the end
 # of a session, it continues from the run's latest checkpoint; a finished run (its DONE file) is
 # skipped. Checkpoints (replay buffer included) are large and not committed: they live under
@@ -20,8 +22,18 @@ export MUJOCO_GL=egl
 EXPERIMENT=${1:?usage: results/run_band.sh hopper|halfcheetah|walker2d|maze|maze-early least|vanilla SEED}
 AGENT=${2:?usage: results/run_band.sh EXPERIMENT least|vanilla SEED}
 SEED=${3:?usage: results/run_band.sh EXPERIMENT AGENT SEED}
-case "$AGENT" in least) ENABLED=true ;; vanilla) ENABLED=false ;; *) echo "AGENT must be least or vanilla" >&2; exit 2 ;; esac
-COMMON=(num_threads=1 checkpoint.save_buffer=true "seed=$SEED" "least.enabled=$ENABLED")
+ARM=()
+case "$AGENT" in
+  least) ENABLED=true ;;
+  vanilla) ENABLED=false ;;
+  cuts) ENABLED=true ARM=(noise.sigma_max=0.1) ;;
+  noise) ENABLED=true ARM=(least.noise_only=true) ;;
+  *) echo "AGENT must be least, vanilla, cuts or noise" >&2; exit 2 ;;
+esac
+if [[ $AGENT == cuts || $AGENT == noise ]] && [[ $EXPERIMENT != walker2d ]]; then
+  echo "AGENT $AGENT is one of Walker2d's 2 x 2 arms: use EXPERIMENT walker2d" >&2; exit 2
+fi
+COMMON=(num_threads=1 checkpoint.save_buffer=true "seed=$SEED" "least.enabled=$ENABLED" "${ARM[@]}")
 case "$EXPERIMENT" in
   hopper)
     DIR=results/hopper_td3/band RECIPE=recipes/td3_least.py
@@ -55,6 +67,13 @@ esac
 RUN=$DIR/${AGENT}_seed$SEED
 if [[ -e $RUN/DONE ]]; then echo "[run_band] $RUN is done"; exit 0; fi
 mkdir -p "$RUN"
+# Floating-point results differ between CPU types: every arm of a seed must run on one.
+CPU=$(lscpu | sed -n 's/^Model name: *//p' | head -1)
+if [[ -s $RUN/cpu.txt ]] && ! grep -qxF "$CPU" "$RUN/cpu.txt"; then
+  echo "[run_band] $RUN started on '$(head -1 "$RUN/cpu.txt")', this machine is '$CPU': not resuming here" >&2
+  exit 3
+fi
+echo "$CPU" > "$RUN/cpu.txt"
 exec 9> "$RUN/.lock"  # two queues never run the same job
 if ! flock -n 9; then echo "[run_band] $RUN is running elsewhere"; exit 0; fi
 STORE=${LEAST_CHECKPOINTS:-$HOME/.cache/torchrl_least/checkpoints}/$RUN
@@ -65,7 +84,7 @@ if compgen -G "$RUN/checkpoints/ckpt_*.pt" > /dev/null; then
   .venv/bin/python "$RECIPE" resume="$RUN" hydra.run.dir="$RUN"
 else
   # No checkpoint (a first start, or a machine that lost them): start clean, never on top of old logs.
-  find "$RUN" -mindepth 1 -maxdepth 1 ! -name checkpoints ! -name .lock -exec rm -rf {} +
+  find "$RUN" -mindepth 1 -maxdepth 1 ! -name checkpoints ! -name .lock ! -name cpu.txt -exec rm -rf {} +
   .venv/bin/python "$RECIPE" "${ARGS[@]}" "${COMMON[@]}" logger.log_dir="$RUN" hydra.run.dir="$RUN"
 fi
 # The saved config holds the run folder as an absolute path: keep it relative to the repository.

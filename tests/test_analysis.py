@@ -100,10 +100,12 @@ def test_self_cuts_matches_the_transform_itself(clip, use_td_weight, center):
 
 
 def test_self_cuts_clip_modes_and_cut_reasons():
-    # one step, five episodes: ε = 3 (lower median), median G = 1
-    q = np.array([[1.0], [2.0], [3.0], [4.0], [5.0]])
-    td_error = np.array([[1.0], [1.0], [1.0], [0.1], [1.0]])
-    lengths = np.ones(5, dtype=int)
+    # five episodes of two steps; at step 0 ε = 3 (lower median), median G = 1. Step 1 is each
+    # episode's own end, never a cut, whatever its Q̂
+    q = np.array([[1.0, -9.0], [2.0, 9.0], [3.0, 9.0], [4.0, 9.0], [5.0, 9.0]])
+    td_error = np.array([[1.0, 1.0], [1.0, 1.0], [1.0, 1.0], [0.1, 1.0], [1.0, 1.0]])
+    lengths = np.full(5, 2)
+    assert self_cuts(q[:, :1], td_error[:, :1], np.ones(5, dtype=int)).first_cut.tolist() == [-1] * 5
     # column clip: episode 3 has ω = 0.5 · 1 / 0.1 = 5 → τ = 15, clipped to max 5 → 4 < 5 cuts;
     # the others have ω = 0.5 → τ = 1.5: only episode 0 (Q̂ = 1) is below
     cuts = self_cuts(q, td_error, lengths, clip="column")

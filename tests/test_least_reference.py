@@ -156,6 +156,10 @@ def drive(transform, reference, q_stream, td_stream, terminate_stream):
         if transform.shadow:
             out["would"][t] = next_td[LEAST_KEYS.would_stop].squeeze(-1).numpy()
         assert not (next_td["terminated"] & ~terminated).any(), "LEAST must never set terminated"
+        natural_end = (terminated | truncated).squeeze(-1).numpy()
+        assert not (out["stop"][t] & natural_end).any(), "a natural end is never a cut"
+        if transform.shadow:
+            assert not (next_td[LEAST_KEYS.would_stop].squeeze(-1).numpy() & natural_end).any()
 
         finished = []
         for b in range(num_envs):
@@ -166,9 +170,10 @@ def drive(transform, reference, q_stream, td_stream, terminate_stream):
             traces_td[b, i] = td if finite else np.nan
             return_sums[b] += _reward(t, num_envs)[b]
             tau = reference.threshold(i, traces_q[b, i], traces_td[b, i])
-            stop = bool(np.isfinite(tau) and finite and q < tau)
+            ends_by_itself = bool(terminated[b]) or i + 1 >= L  # a natural end is never a cut
+            stop = bool(np.isfinite(tau) and finite and q < tau and not ends_by_itself)
             out["ref_thr"][t, b], out["ref_stop"][t, b] = tau, stop
-            if stop or bool(terminated[b]) or i + 1 >= L:
+            if stop or ends_by_itself:
                 finished.append((traces_q[b].copy(), traces_td[b].copy(), i + 1, stop and i < reference.early_step,
                                  return_sums[b]))
                 traces_q[b], traces_td[b], return_sums[b] = np.nan, np.nan, 0.0
@@ -367,12 +372,14 @@ def test_shadow_view_judges_with_the_shared_sets_and_never_changes_them():
     expected = np.zeros_like(watched["would"])
     for t, b in itertools.product(range(len(q_view)), range(q_view.shape[1])):
         tau = reference.threshold(int(watched["step"][t, b]), q_view[t, b], td_view[t, b])
-        expected[t, b] = bool(np.isfinite(tau) and np.isfinite(q_view[t, b]) and q_view[t, b] < tau)
+        expected[t, b] = bool(np.isfinite(tau) and np.isfinite(q_view[t, b]) and q_view[t, b] < tau
+                              and not watched["done"][t, b])
     np.testing.assert_array_equal(watched["would"], expected)
     assert 0 < watched["would"].sum() and not watched["stop"].any()
     # judge(): the same decisions for the whole recorded stream at once, and still no change to the sets
     recorded = TensorDict({"next": TensorDict({
         "step_count": torch.from_numpy(watched["step"] + 1).unsqueeze(-1),
+        "done": torch.from_numpy(watched["done"]).unsqueeze(-1),
         LEAST_KEYS.q: torch.from_numpy(q_view).unsqueeze(-1),
         LEAST_KEYS.td_error: torch.from_numpy(td_view).unsqueeze(-1),
     }, batch_size=q_view.shape)}, batch_size=q_view.shape)
@@ -380,6 +387,9 @@ def test_shadow_view_judges_with_the_shared_sets_and_never_changes_them():
     assert judged.shape == (*q_view.shape, 1) and judged.dtype == torch.bool
     np.testing.assert_array_equal(judged.squeeze(-1).numpy(), watched["would"])
     np.testing.assert_array_equal(train.judge(recorded).numpy(), judged.numpy())  # the source judges alike
+    # without done in the rollout, every transition is judged as one after which the episode went on
+    del recorded["next", "done"]
+    assert (view.judge(recorded).squeeze(-1).numpy() >= watched["would"]).all()
     assert torch.equal(train.reflection_set.history.nan_to_num(7.0), before["reflection_set.history"].nan_to_num(7.0))
     assert view.frames_seen == 800 * 3 and view.num_would_cut > 0
     with pytest.raises(ValueError, match="shadow view"):
@@ -399,3 +409,30 @@ def test_shadow_state_dict_round_trip_makes_the_same_judgements():
     assert a["would"].any()
     np.testing.assert_array_equal(a["would"], b["would"])
     assert restored.num_would_cut == original.num_would_cut
+
+
+def test_an_episode_that_ends_by_itself_is_never_cut_however_low_its_value():
+    """A fall (terminated) or the time limit with a low Q̂ is the episode's own end: no cut, no β."""
+    config = dict(start_frames=0, init_episodes=3, max_episodes=6, omega_scale=0.5, statistic="median",
+                  use_td_weight=True, clip="band", entropy_gamma=None, entropy_every=10,
+                  resize_step=1, noise_window=5, early_step=L)
+    q, td, terminate = make_stream(seed=21, steps_total=1500)
+    q[terminate] = -100.0  # every fall has by far the lowest Q̂ of its step
+    transform = LEAST(None, max_episode_steps=L, **config)
+    out = drive(transform, NumpyLEAST(**config), q, td, terminate)
+    judged = np.isfinite(out["thr"]) & terminate
+    # the rule's test says stop at most judged falls (the fill carries -100 into a few columns)
+    assert transform.active and (q[judged] < out["thr"][judged]).sum() > 20
+    # ... and at the time limit, where the stream's values are as usual, for some episodes
+    at_limit = np.isfinite(out["thr"]) & (out["step"] + 1 == L)
+    assert (q[at_limit] < out["thr"][at_limit]).any()
+    # none of them is a cut: not in the stops, the count, the histogram, β or the frames to the limit
+    assert not out["stop"][terminate | at_limit].any() and out["stop"].any()
+    assert transform.num_cuts == out["stop"].sum()
+    np.testing.assert_array_equal(transform.stop_step_counts.numpy(), np.bincount(out["step"][out["stop"]], minlength=L))
+    assert transform.frames_to_time_limit == (L - 1 - out["step"][out["stop"]]).sum()
+    np.testing.assert_array_equal(out["stop"], out["ref_stop"])
+    np.testing.assert_allclose(out["rate"], out["ref_rate"], atol=1e-6)
+    shadow = LEAST(None, max_episode_steps=L, shadow=True, **config)
+    watched = drive(shadow, NumpyLEAST(**config), q, td, terminate)
+    assert watched["would"].any() and not watched["would"][terminate | (watched["step"] + 1 == L)].any()

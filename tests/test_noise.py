@@ -90,3 +90,22 @@ def test_unbounded_spec_is_rejected():
 
     with pytest.raises(ValueError, match="Bounded"):
         AdaptiveGaussianNoise(Unbounded(shape=(3,)))
+
+
+def test_no_extra_noise_for_sac_before_any_early_cut():
+    """SAC / REDQ (σ* = 0): at β = 0, as at every step before LEAST is active, the action is untouched.
+
+    The paper's sigmoid alone gives σ̄/(1 + e⁵) = 0.0013 at β = 0; a LEAST run would then part
+    from vanilla SAC at its first action.
+    """
+    noise = AdaptiveGaussianNoise(SPEC, sigma_min=0.0, sigma_max=0.2)
+    td = actions(batch=64, stop_rate=0.0)
+    td["action"] = torch.rand(64, 3) * 2 - 1
+    before = td["action"].clone()
+    out = noise(td)
+    assert out[LEAST_KEYS.sigma].eq(0.0).all()
+    assert torch.equal(out["action"], before)
+    assert adaptive_sigma(torch.tensor([0.0, 0.02]), 0.0, 0.2).tolist()[0] == 0.0
+    assert adaptive_sigma(0.02, 0.0, 0.2).item() > 0  # one early cut in the window: the sigmoid acts
+    # TD3 (σ* = 0.1) is unchanged: the sigmoid's floor was below σ* anyway
+    assert adaptive_sigma(0.0, 0.1, 0.3).item() == pytest.approx(0.1)

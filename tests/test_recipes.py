@@ -160,14 +160,22 @@ def assert_run_is_consistent(log_dir: Path, total: int = 1000, max_steps: int = 
     assert episodes["cut"].sum() == num_cuts[-1][1]
     assert ((episodes["length"] >= 1) & (episodes["length"] <= max_steps)).all()
     assert (np.diff(episodes["frames"]) >= 0).all() and episodes["frames"][-1] <= total
-    assert not (episodes["cut"] & episodes["terminated"]).any()  # a cut is a truncation, never a termination
+    # a cut is a truncation, never a termination, and a natural end (a fall) is never a cut
+    assert not (episodes["cut"] & episodes["terminated"]).any()
 
 
 # -- smoke runs ---------------------------------------------------------------------------------
 @pytest.mark.slow
 def test_td3_smoke_logs_cuts_eval_checkpoints_and_resumes(tmp_path):
+    """On Hopper, which terminates (falls), so that "never cut and terminated" can fail."""
     log_dir = tmp_path / "run"
-    run_recipe("td3", *SMOKE, "checkpoint.keep=2", "logger.backend=csv", f"logger.log_dir={log_dir}", cwd=tmp_path)
+    # the column clip (the first version's rule) cuts often, on any step, falls included on the old code
+    run_recipe("td3", *SMOKE, "env.name=Hopper-v5", "least.clip=column", "checkpoint.keep=2", "logger.backend=csv",
+               f"logger.log_dir={log_dir}", cwd=tmp_path)
+    episodes = read_train_episodes(log_dir)
+    active_from = next(step for step, value in scalars(log_dir, "least/active") if value == 1.0)
+    falls_once_active = episodes["terminated"] & (episodes["frames"] > active_from)
+    assert falls_once_active.sum() >= 5, "the run must fall while LEAST is active for the check to bite"
 
     for name in TRAIN_METRICS + LEAST_METRICS:
         assert scalars(log_dir, name), name
@@ -325,6 +333,34 @@ def test_same_seed_same_decisions_and_scalars_bit_for_bit(tmp_path, task):
         else:
             assert final[1][key] == value, key
     assert (tmp_path / "a" / STOP_STEPS_FILE).read_text() == (tmp_path / "b" / STOP_STEPS_FILE).read_text()
+
+
+@pytest.mark.slow
+def test_a_sac_pair_of_one_seed_is_one_run_until_least_starts(tmp_path):
+    """SAC and SAC+LEAST of one seed log the same losses and evaluations until LEAST is active.
+
+    SAC's σ* is 0: before LEAST has cut anything its noise module must add exactly nothing
+    (the paper's sigmoid alone gives 0.0013), or the pair parts at the first policy action.
+    """
+    start = 700
+    overrides = [*[o for o in SMOKE if not o.startswith(("least.start_frames", "logger.eval_every"))],
+                 "env.name=Hopper-v5", f"least.start_frames={start}", "logger.eval_every=250", "seed=5",
+                 "num_threads=1", "logger.backend=csv", "checkpoint.every=0"]
+    procs = [subprocess.Popen(recipe_command("sac", *overrides, f"least.enabled={enabled}",
+                                             f"logger.log_dir={tmp_path / run}",
+                                             f"hydra.run.dir={tmp_path / ('hydra_' + run)}"),
+                              cwd=tmp_path, env=recipe_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+             for run, enabled in (("vanilla", "false"), ("least", "true"))]
+    for proc in procs:
+        _, err = proc.communicate(timeout=TIMEOUT)
+        assert proc.returncode == 0, err[-3000:]
+    vanilla, least = _logged(tmp_path / "vanilla"), _logged(tmp_path / "least")
+    assert [step for step, value in least["least/active"] if value == 1.0][0] > start - 100
+    for name in ("train/loss_qvalue", "train/loss_actor", "train/alpha", "eval/episode_return", "train/episode_return"):
+        before_start = [row for row in vanilla[name] if row[0] <= start]
+        assert len(before_start) >= 2, name
+        assert [row for row in least[name] if row[0] <= start] == before_start, name
+    assert all(value == 0.0 for step, value in least["train/sigma"] if step <= start)
 
 
 @pytest.mark.slow

@@ -158,7 +158,7 @@ def test_report_command_writes_the_figures_and_the_known_numbers(runs_dir, tmp_p
     # The maze section: success, path and L2 scores of the final evaluation, the trap, the training ends
     assert "| pointmaze-small | SAC+LEAST | 0, 1 | 50.0 | 50.0 | 50.0 | 50.0 | 0.0 | 50.0 |" in report
     assert "| pointmaze-small | SAC | 0, 1 | 0.0 | 0.0 | 0.0 | 0.0 | 0.0 | 100.0 |" in report
-    assert "| 0 | 0.2 | 10 | 5 | 0.0013 | 0.1000 | 0.1987 |" in report  # SAC's σ(β)
+    assert "| 0 | 0.2 | 10 | 5 | 0.0000 | 0.1000 | 0.1987 |" in report  # SAC's σ(β): σ* exactly at β = 0
     assert "| pointmaze-small | SAC | 2 | 0.5 | 0.35 |" in report  # FAU, first and last
     # What LEAST cut: cut share = mean of the windows from start (2000) on, 0.25·{1, 2, 3}; median cut step
     # per run from its histogram file (1 and 2), else the logged window medians (5); episode length

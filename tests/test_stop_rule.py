@@ -26,8 +26,9 @@ def test_the_rule_on_arrays_takes_the_transforms_decisions():
     for t in range(steps_total):
         values = np.stack([q[t], td[t], np.zeros(num_envs, np.float32)])
         rule.record(step, values, np.ones(num_envs, np.float32))
-        stops[t] = stopped = rule.decide(step, values)
-        finished = stopped | terminate[t] | (step + 1 >= L)
+        ended = terminate[t] | (step + 1 >= L)
+        stops[t] = stopped = rule.decide(step, values, ~ended)
+        finished = stopped | ended
         if stopped.any():
             rule.count_cuts(stopped, step)
         if finished.any():

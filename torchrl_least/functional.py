@@ -208,12 +208,15 @@ def adaptive_sigma(
 ) -> Tensor:
     """Eq. noise: ``σ = clamp(σ̄ / (1 + exp(−β·temperature + offset)), σ*, σ̄)``, in torch.
 
-    With the defaults, β = 0 gives σ* (the algorithm's own noise), β = 0.5 gives σ̄/2
-    and β = 1 gives about σ̄.
+    With the defaults, β = 0.5 gives σ̄/2 and β = 1 gives about σ̄. β = 0 (no recent
+    episode cut early, as at every step before LEAST is active) gives σ* exactly: the
+    sigmoid's floor σ̄/(1 + e^offset) (0.0013 for SAC's σ̄ = 0.2) would otherwise add noise to
+    an algorithm whose σ* is 0 before LEAST has cut anything, and a LEAST run would part
+    from its vanilla twin from the first action.
     """
     stop_rate = torch.as_tensor(stop_rate, dtype=torch.get_default_dtype())
-    sigma = sigma_max * torch.sigmoid(stop_rate * temperature - offset)
-    return sigma.clamp(min=sigma_min, max=sigma_max)
+    sigma = (sigma_max * torch.sigmoid(stop_rate * temperature - offset)).clamp(min=sigma_min, max=sigma_max)
+    return torch.where(stop_rate > 0, sigma, torch.as_tensor(sigma_min, dtype=sigma.dtype))
 
 
 def histogram_entropy(values, bins: int = 32) -> float:

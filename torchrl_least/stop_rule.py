@@ -194,15 +194,20 @@ class StopRule:
             np.add(self.return_sums, reward, out=self.return_sums)
         return all_finite
 
-    def decide(self, step: np.ndarray, values: np.ndarray) -> np.ndarray:
-        """Whether the rule says stop per env (Q̂ < τ); writes τ into ``values[2]`` (NaN while inactive)."""
+    def decide(self, step: np.ndarray, values: np.ndarray, going_on: np.ndarray) -> np.ndarray:
+        """Whether the rule says stop per env (Q̂ < τ); writes τ into ``values[2]`` (NaN while inactive).
+
+        ``going_on`` marks the envs whose episode would continue after this step: only those can
+        be stopped. An episode that terminates or reaches its time limit here ended by itself, so
+        it is never a cut (nor a would-cut), whatever Q̂ is; its τ is still written.
+        """
         if not (self.active_latch or self.active):
             values[2] = math.nan
             return np.zeros(self.num_envs, dtype=bool)
         if self.source is None:
             self.active_latch = True  # once active, always active; a view follows its source
         values[2] = self.threshold(step, values[0], values[1])
-        decision = values[0] < values[2]  # stop_decision: Q̂ is finite or NaN here, and NaN never cuts
+        decision = (values[0] < values[2]) & going_on  # Q̂ is finite or NaN here, and NaN never cuts
         if decision.any():
             self.first_stop[:] = np.where(decision & (self.first_stop < 0), step, self.first_stop)
         return decision
@@ -250,13 +255,18 @@ class StopRule:
         return rule_threshold(q_center, q_min, q_max, td_error_center, td_error, omega_scale=self.omega_scale,
                               use_td_weight=self.use_td_weight, clip=self.clip, omega_band=self.omega_band)
 
-    def judge(self, step: np.ndarray, values: np.ndarray) -> np.ndarray:
-        """The decisions for recorded ``(step, [Q̂, G])`` pairs with the sets as they are; changes nothing."""
+    def judge(self, step: np.ndarray, values: np.ndarray, going_on: np.ndarray | None = None) -> np.ndarray:
+        """The decisions for recorded ``(step, [Q̂, G])`` pairs with the sets as they are; changes nothing.
+
+        ``going_on`` (default: every transition) marks the transitions after which the episode
+        went on by itself; as in :meth:`decide`, no other transition is ever a stop.
+        """
         if not (self.active and len(step)):
             return np.zeros(len(step), dtype=bool)
         if step.min() < 0 or step.max() >= self.max_episode_steps:
             raise ValueError(f"rollout has steps outside [1, {self.max_episode_steps}] in its next step count")
-        return stop_decision(values[0], self.threshold(step, values[0], values[1]))
+        decision = stop_decision(values[0], self.threshold(step, values[0], values[1]))
+        return decision if going_on is None else decision & going_on
 
     def update_active_size(self) -> None:
         """The entropy rule (§3.2.3): grow the active set when B_Q's entropy rose past the baseline, shrink it when it fell."""

@@ -86,7 +86,9 @@ def self_cuts(
     stored episode ``k`` it compares Q̂ ``q_history[k, i]`` with τ_i computed, as
     :class:`~torchrl_least.LEAST` does (the same :func:`~torchrl_least.functional.rule_threshold`),
     from the whole set's column statistics and the episode's own TD error
-    ``td_error_history[k, i]``. A rule that cuts a large share of the episodes that define
+    ``td_error_history[k, i]``, at every step but the episode's last: that one ended the episode
+    by itself (the replayed sets are those of LEAST's start, before any cut), and LEAST never
+    cuts an episode that ends there. A rule that cuts a large share of the episodes that define
     "typical" cuts far more than the paper's "unpromising" ones; with ``returns`` the result
     also tells whether the episodes it would cut are the poor ones
     (:meth:`SelfCuts.mean_returns`). Each episode takes part in its own statistics (with
@@ -94,15 +96,15 @@ def self_cuts(
 
     Args:
         q_history, td_error_history: ``(K, L)`` histories ``B_Q`` and ``B_G`` (entries at or
-            after an episode's length are ignored).
+            after an episode's length are ignored; its last step is never a cut).
         lengths: ``(K,)`` episode lengths.
         returns: ``(K,)`` episode returns, or ``None`` (unknown: NaN).
         omega_scale, statistic, use_td_weight, clip, omega_band: as in :class:`~torchrl_least.LEAST`.
 
     Examples:
         >>> import numpy as np
-        >>> q = np.array([[1.0, 5.0], [2.0, 6.0], [3.0, 1.0]])
-        >>> cuts = self_cuts(q, np.ones_like(q), np.array([2, 2, 2]), np.array([0.0, 9.0, 1.0]), use_td_weight=False)
+        >>> q = np.array([[1.0, 5.0, 0.0], [2.0, 6.0, 0.0], [3.0, 1.0, 0.0]])
+        >>> cuts = self_cuts(q, np.ones_like(q), np.array([3, 3, 3]), np.array([0.0, 9.0, 1.0]), use_td_weight=False)
         >>> cuts.first_cut.tolist()  # τ = the lower medians (2, 5): episode 0 at step 0, 2 at step 1
         [0, -1, 1]
         >>> cuts.mean_returns()
@@ -125,6 +127,8 @@ def self_cuts(
         raise ValueError(f"returns must have shape ({q.shape[0]},), got {returns.shape}")
     valid = np.arange(q.shape[1])[None, :] < lengths[:, None]
     td_error = np.where(valid, td_error, np.nan)  # B_G keeps no value past an episode's end
+    # An episode's last step is its own end (a fall, the time limit), and LEAST never cuts there.
+    can_stop = np.arange(q.shape[1])[None, :] < lengths[:, None] - 1
     q_center, q_min, q_max = (np.broadcast_to(stat[None, :], q.shape) for stat in column_summary(q, statistic))
     td_center = np.broadcast_to(column_summary(td_error, statistic)[0][None, :], q.shape)
     threshold = rule_threshold(
@@ -132,7 +136,7 @@ def self_cuts(
         omega_scale=omega_scale, use_td_weight=use_td_weight, clip=clip, omega_band=omega_band,
     )
     with np.errstate(invalid="ignore"):
-        cut = stop_decision(q, threshold) & valid
+        cut = stop_decision(q, threshold) & can_stop
         omega = loss_ratio_weight(td_center, td_error, omega_scale)
     rows = np.arange(q.shape[0])
     first = np.where(cut.any(axis=1), cut.argmax(axis=1), -1)

@@ -30,8 +30,9 @@ class LEAST(LEASTBase):
     :class:`~torchrl_least.LEASTValueHook`, or with ``value_hook=None`` from the
     ``("least", "q")`` / ``("least", "td_error")`` entries an earlier transform wrote) and, once
     active (``start_frames`` seen, ``init_episodes`` stored), cuts the episodes where
-    ``Q̂_i < τ_i``, vectorised over the env batch (``docs/design.md`` §3). A cut sets
-    ``truncated`` and ``done``, never ``terminated``: the cut state is not absorbing. Every
+    ``Q̂_i < τ_i`` where the episode would go on (a fall or the time limit is never a cut),
+    vectorised over the env batch (``docs/design.md`` §3). A cut sets ``truncated`` and
+    ``done``, never ``terminated``: the cut state is not absorbing. Every
     finished episode goes into the :class:`~torchrl_least.ReflectionSet`, whose active size follows
     the entropy rule; β (the share of the last ``noise_window`` episodes cut before ``early_step``)
     is written at every step and reset for :class:`~torchrl_least.AdaptiveGaussianNoise`. Put a
@@ -225,27 +226,26 @@ class LEAST(LEASTBase):
         except KeyError:  # no reward at this key: the returns are unknown
             reward = None
         values_finite = rule.record(step, values, reward)
-        decision = rule.decide(step, values)
+        ended = _numpy(next_tensordict[self.done_key]).reshape(num_envs)  # a fall, the time limit
+        decision = rule.decide(step, values, ~ended)
         stopped = np.zeros(num_envs, dtype=bool) if rule.shadow else decision
-        finished = _numpy(next_tensordict[self.done_key]).reshape(num_envs) | stopped
+        finished = ended | stopped
+        if stopped.any():
+            self._cut(next_tensordict, stopped, step)
         if finished.any():
-            if stopped.any():
-                self._cut(next_tensordict, stopped, step)
             rule.finish(finished, step, stopped)
         rule.advance(num_envs)
         # With a hook, its fresh "least" entry (Q̂ and G in it) moves into the step output; Q̂
         # and G are rewritten only where they changed (NaN for non-finite) or are not float32.
-        shape = (*next_tensordict.batch_size, 1)
-        keep_values = values_finite and q.dtype == td_error.dtype == torch.float32 and q.shape == td_error.shape == shape
+        keep_values = (values_finite and q.dtype == td_error.dtype == torch.float32
+                       and q.shape == td_error.shape == (*next_tensordict.batch_size, 1))
         self._write_outputs(next_tensordict, values, stopped, decision, least_td,
                             attach=self.value_hook is not None, keep_values=keep_values)
         return next_tensordict
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        raise RuntimeError(
-            "LEAST decides inside an env step; use it in a TransformedEnv, not on stored data "
-            "(LEAST.judge(rollout) replays the rule on recorded transitions)."
-        )
+        raise RuntimeError("LEAST decides inside an env step; use it in a TransformedEnv, not on stored data "
+                           "(LEAST.judge(rollout) replays the rule on recorded transitions).")
 
     @torch.no_grad()
     def judge(self, rollout: TensorDictBase) -> Tensor:
@@ -254,9 +254,8 @@ class LEAST(LEASTBase):
         ``rollout`` holds transitions as an env step gives them (any batch shape: an
         ``env.rollout(...)`` result), or with ``value_hook=None`` the ``("next", "least", "q")`` /
         ``("next", "least", "td_error")`` values. Each transition is judged with the reflection
-        sets as they are now (a view: its source's), as a shadow step would judge it. Why: a
-        shadow transform pays the hook's forwards at every step; judging a finished episode in
-        one batched forward costs a fraction of that, with the same decisions.
+        sets as they are now (a view: its source's), as a shadow step would, in one batched
+        forward (a fraction of a shadow env's per-step cost); a ``("next", done)`` one never stops.
 
         Returns:
             a bool tensor of shape ``(*rollout.batch_size, 1)``: ``True`` where the rule says stop.
@@ -277,7 +276,8 @@ class LEAST(LEASTBase):
                 raise ValueError(
                     f"rollout has steps outside [1, {self.max_episode_steps}] in its next {self.step_count_key!r}"
                 )
-            decision = self.rule.judge(step, values)
+            done = flat.get(("next", self.done_key), None)  # where the episode ended by itself
+            decision = self.rule.judge(step, values, None if done is None else ~_numpy(done).reshape(num))
         return torch.from_numpy(decision).reshape(*rollout.batch_size, 1)
 
     def _cut(self, next_tensordict: TensorDictBase, stopped: np.ndarray, step: np.ndarray) -> None:
