@@ -436,3 +436,31 @@ def test_an_episode_that_ends_by_itself_is_never_cut_however_low_its_value():
     shadow = LEAST(None, max_episode_steps=L, shadow=True, **config)
     watched = drive(shadow, NumpyLEAST(**config), q, td, terminate)
     assert watched["would"].any() and not watched["would"][terminate | (watched["step"] + 1 == L)].any()
+
+
+def test_noise_only_lets_the_would_cuts_drive_beta_and_never_cuts():
+    """``shadow_drives_noise``: β counts each episode whose first would-stop came before ``early_step``."""
+    q, td, terminate = make_stream(seed=14)
+    noise_only = LEAST(None, max_episode_steps=L, shadow=True, shadow_drives_noise=True, **SHADOW_CONFIG)
+    plain_shadow = LEAST(None, max_episode_steps=L, shadow=True, **SHADOW_CONFIG)
+    watched = drive(noise_only, NumpyLEAST(**SHADOW_CONFIG), q, td, terminate)
+    plain = drive(plain_shadow, NumpyLEAST(**SHADOW_CONFIG), q, td, terminate)
+    # the same judgements as a plain shadow, and nothing is cut
+    np.testing.assert_array_equal(watched["would"], plain["would"])
+    assert not watched["stop"].any() and noise_only.num_cuts == 0
+    np.testing.assert_array_equal(watched["done"], terminate | (watched["step"] + 1 >= L))
+    # β from the would-cuts, recomputed episode by episode
+    num_envs, window, early_step = q.shape[1], SHADOW_CONFIG["noise_window"], SHADOW_CONFIG["early_step"]
+    first = np.full(num_envs, -1)
+    flags, expected = [], np.zeros(len(q), np.float32)
+    for t in range(len(q)):
+        first = np.where(watched["would"][t] & (first < 0), watched["step"][t], first)
+        for b in np.flatnonzero(watched["done"][t]):
+            flags.append(0 <= first[b] < early_step)
+            first[b] = -1
+        expected[t] = np.mean(flags[-window:]) if flags else 0.0
+    np.testing.assert_allclose(watched["rate"][:, 0], expected, atol=1e-6)
+    assert watched["rate"].max() > 0.3 and not plain["rate"].any()
+    assert noise_only.num_would_cut == plain_shadow.num_would_cut > 0
+    with pytest.raises(ValueError, match="shadow_drives_noise"):
+        LEAST(None, max_episode_steps=L, shadow_drives_noise=True)

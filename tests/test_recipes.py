@@ -169,8 +169,9 @@ def assert_run_is_consistent(log_dir: Path, total: int = 1000, max_steps: int = 
 def test_td3_smoke_logs_cuts_eval_checkpoints_and_resumes(tmp_path):
     """On Hopper, which terminates (falls), so that "never cut and terminated" can fail."""
     log_dir = tmp_path / "run"
-    # the column clip (the first version's rule) cuts often, on any step, falls included on the old code
-    run_recipe("td3", *SMOKE, "env.name=Hopper-v5", "least.clip=column", "checkpoint.keep=2", "logger.backend=csv",
+    # a narrow band near the median: cuts at many steps, and falls have the lowest Q̂ of all
+    run_recipe("td3", *SMOKE, "env.name=Hopper-v5", "least.omega_band=[0.9,0.95]", "checkpoint.keep=2",
+               "logger.backend=csv",
                f"logger.log_dir={log_dir}", cwd=tmp_path)
     episodes = read_train_episodes(log_dir)
     active_from = next(step for step, value in scalars(log_dir, "least/active") if value == 1.0)
@@ -346,21 +347,57 @@ def test_a_sac_pair_of_one_seed_is_one_run_until_least_starts(tmp_path):
     overrides = [*[o for o in SMOKE if not o.startswith(("least.start_frames", "logger.eval_every"))],
                  "env.name=Hopper-v5", f"least.start_frames={start}", "logger.eval_every=250", "seed=5",
                  "num_threads=1", "logger.backend=csv", "checkpoint.every=0"]
-    procs = [subprocess.Popen(recipe_command("sac", *overrides, f"least.enabled={enabled}",
-                                             f"logger.log_dir={tmp_path / run}",
-                                             f"hydra.run.dir={tmp_path / ('hydra_' + run)}"),
-                              cwd=tmp_path, env=recipe_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-             for run, enabled in (("vanilla", "false"), ("least", "true"))]
-    for proc in procs:
-        _, err = proc.communicate(timeout=TIMEOUT)
-        assert proc.returncode == 0, err[-3000:]
-    vanilla, least = _logged(tmp_path / "vanilla"), _logged(tmp_path / "least")
+    runs = _run_side_by_side(tmp_path, "sac", overrides, {"vanilla": ["least.enabled=false"], "least": []})
+    vanilla, least = runs["vanilla"], runs["least"]
     assert [step for step, value in least["least/active"] if value == 1.0][0] > start - 100
     for name in ("train/loss_qvalue", "train/loss_actor", "train/alpha", "eval/episode_return", "train/episode_return"):
         before_start = [row for row in vanilla[name] if row[0] <= start]
         assert len(before_start) >= 2, name
         assert [row for row in least[name] if row[0] <= start] == before_start, name
     assert all(value == 0.0 for step, value in least["train/sigma"] if step <= start)
+
+
+def _run_side_by_side(tmp_path: Path, algorithm: str, common: list[str], arms: dict[str, list[str]]) -> dict:
+    """Runs ``arms`` (name: overrides) two at a time, one thread each; their logged scalars by name."""
+    names = list(arms)
+    for pair in (names[i:i + 2] for i in range(0, len(names), 2)):
+        procs = [subprocess.Popen(recipe_command(algorithm, *common, *arms[run], f"logger.log_dir={tmp_path / run}",
+                                                 f"hydra.run.dir={tmp_path / ('hydra_' + run)}"),
+                                  cwd=tmp_path, env=recipe_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                  text=True)
+                 for run in pair]
+        for proc in procs:
+            _, err = proc.communicate(timeout=TIMEOUT)
+            assert proc.returncode == 0, err[-3000:]
+    return {run: _logged(tmp_path / run) for run in names}
+
+
+@pytest.mark.slow
+def test_the_four_arms_of_a_seed_are_one_run_until_least_starts(tmp_path):
+    """TD3, TD3+LEAST, cuts only (σ̄ = σ*) and noise only (would-cuts drive β): one run until the start.
+
+    After it, the cuts-only arm cuts with σ at TD3's 0.1, and the noise-only arm cuts nothing
+    while its σ rises with the would-cuts.
+    """
+    start = 500
+    common = [*[o for o in SMOKE if not o.startswith(("least.start_frames", "logger.eval_every"))],
+              "env.name=Hopper-v5", f"least.start_frames={start}", "logger.eval_every=250", "seed=2",
+              "least.omega_band=[0.9,0.95]", "num_threads=1", "logger.backend=csv", "checkpoint.every=0",
+              "noise.offset=1"]  # σ rises above σ* from β ≈ 0.05, within this short run
+    logged = _run_side_by_side(tmp_path, "td3", common, {
+        "vanilla": ["least.enabled=false"], "least": [], "cuts": ["noise.sigma_max=0.1"],
+        "noise": ["least.noise_only=true"],
+    })
+    for name in ("train/loss_qvalue", "train/loss_actor", "eval/episode_return", "train/episode_return"):
+        before_start = [row for row in logged["vanilla"][name] if row[0] <= start]
+        assert len(before_start) >= 2, name
+        for arm in ("least", "cuts", "noise"):
+            assert [row for row in logged[arm][name] if row[0] <= start] == before_start, (arm, name)
+    cuts, noise = logged["cuts"], logged["noise"]
+    assert cuts["least/num_cuts"][-1][1] > 0 and all(value == pytest.approx(0.1) for _, value in cuts["train/sigma"])
+    assert noise["least/num_cuts"][-1][1] == 0 and noise["least/num_would_cut"][-1][1] > 0
+    assert max(value for _, value in noise["train/sigma"]) > 0.1 and max(value for _, value in noise["least/stop_rate"]) > 0
+    assert "least/num_would_cut" not in logged["least"]
 
 
 @pytest.mark.slow
@@ -471,6 +508,8 @@ def test_bad_config_fails_before_training(tmp_path):
         ("sac", ["least.omega_scale=-1"], "least.omega_scale"),
         ("sac", ["least.q_reduction=max"], "least.q_reduction"),
         ("td3", ["least.clip=median"], "least.clip"),
+        ("td3", ["least.noise_only=true", "least.enabled=false"], "least.noise_only"),
+        ("td3", ["least.noise_only=sometimes"], "least.noise_only"),
         ("sac", ["least.omega_band=[0.8,0.2]"], "least.omega_band"),
         ("redq", ["least.omega_band=[0,0.75]"], "least.omega_band"),
         ("td3", ["least.omega_band=0.5"], "least.omega_band"),

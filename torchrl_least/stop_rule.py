@@ -65,6 +65,7 @@ class StopRule:
         use_td_weight: bool = True, clip: str = "band", omega_band=(0.25, 0.75), entropy_gamma: float | None = 0.05,
         entropy_every: int = 1000, resize_step: int = 10, entropy_baseline: float | None = None,
         entropy_bins: int = 32, noise_window: int = 50, early_step: int = 500, shadow: bool = False,
+        shadow_drives_noise: bool = False,
     ) -> None:
         _check_positive_int("max_episode_steps", max_episode_steps)
         _check_positive_int("init_episodes", init_episodes)
@@ -84,6 +85,9 @@ class StopRule:
             raise ValueError(f"clip must be one of {CLIP_MODES}, got {clip!r}")
         if not isinstance(shadow, bool):
             raise ValueError(f"shadow must be a bool, got {shadow!r}")
+        if not isinstance(shadow_drives_noise, bool) or (shadow_drives_noise and not shadow):
+            raise ValueError(f"shadow_drives_noise must be a bool, True only with shadow=True, got "
+                             f"shadow_drives_noise={shadow_drives_noise!r} and shadow={shadow!r}")
         if entropy_gamma is not None and (not math.isfinite(entropy_gamma) or entropy_gamma < 0):
             raise ValueError(f"entropy_gamma must be a float >= 0 or None, got {entropy_gamma!r}")
         _check_positive_int("entropy_every", entropy_every)
@@ -97,6 +101,7 @@ class StopRule:
         self.max_episode_steps, self.start_frames = max_episode_steps, start_frames
         self.omega_scale, self.statistic, self.use_td_weight = float(omega_scale), statistic, bool(use_td_weight)
         self.clip, self.omega_band, self.shadow = clip, check_omega_band(omega_band), shadow
+        self.shadow_drives_noise = shadow_drives_noise
         self.entropy_gamma, self.entropy_every, self.entropy_bins = entropy_gamma, entropy_every, entropy_bins
         self.noise_window, self.early_step = noise_window, early_step
         self.source: StopRule | None = None  # the rule a shadow view judges with (its sets, its activity)
@@ -229,7 +234,10 @@ class StopRule:
             traces = self.traces
             self.reflection_set.push(traces[0, envs], traces[1, envs], step[envs] + 1, self.return_sums[envs])
         self.clear(envs)
-        early = stopped[envs] & (step[envs] < self.early_step)
+        if self.shadow_drives_noise:  # a would-cut counts for β as the cut it would have been
+            early = (first_stop >= 0) & (first_stop < self.early_step)
+        else:
+            early = stopped[envs] & (step[envs] < self.early_step)
         counters, num_finished = self.counters, early.size
         counters.episodes_seen += num_finished
         slots = (counters.window_index + np.arange(num_finished)) % self.noise_window

@@ -156,6 +156,8 @@ def least_counters(least: LEAST) -> dict[str, float]:
         "least/active_size": float(least.reflection_set.num_active),
         "least/num_nonfinite": float(least.num_nonfinite),
     }
+    if least.shadow:  # noise only: the episodes the rule would have cut (none is)
+        counters["least/num_would_cut"] = float(least.num_would_cut)
     if entropy is not None and math.isfinite(entropy):  # measured every least.entropy_every frames
         counters["least/entropy"] = float(entropy)
     return counters

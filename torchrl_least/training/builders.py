@@ -293,6 +293,9 @@ def make_least(cfg: DictConfig, loss_module: LossModule) -> LEAST | None:
         entropy_bins=least_cfg.entropy_bins,
         noise_window=least_cfg.noise_window,
         early_step=least_cfg.early_step,
+        # noise only: decide in shadow, never cut, and let the would-cuts drive β (docs/design.md §5)
+        shadow=least_cfg.noise_only,
+        shadow_drives_noise=least_cfg.noise_only,
     )
 
 

@@ -95,6 +95,9 @@ def validate_config(cfg: DictConfig, algorithm: str) -> None:
     _validate_networks_and_noise(cfg, algorithm)
     if cfg.least.enabled:
         _validate_least(cfg, total)
+    elif cfg.least.get("noise_only", False):
+        raise ValueError("least.noise_only=true needs least.enabled=true: the noise schedule follows LEAST's "
+                         "would-cuts, so the transform must run (it never cuts)")
     _validate_logging(cfg, algorithm, total, device)
 
 
@@ -266,3 +269,4 @@ def _validate_least(cfg: DictConfig, total: int) -> None:
     _int(cfg, "least.entropy_bins", 2)
     _int(cfg, "least.noise_window", 1)
     _int(cfg, "least.early_step", 1)
+    _choice(cfg, "least.noise_only", (False, True))

@@ -63,6 +63,7 @@ class LEAST(LEASTBase):
         noise_window: ``m``, the episodes β is computed over.
         early_step: ``e``, a cut before this step counts as early for β.
         shadow: decide but never cut; write ``("least", "would_stop")``.
+        shadow_drives_noise: with ``shadow``, a would-cut counts for β as a cut: noise, no cuts.
         step_count_key, done_key, truncated_key, terminated_key, reward_key: env keys.
 
     Examples:
@@ -85,9 +86,9 @@ class LEAST(LEASTBase):
         omega_band: tuple[float, float] = DEFAULT_OMEGA_BAND, entropy_gamma: float | None = 0.05,
         entropy_every: int = 1000, resize_step: int = 10, entropy_baseline: float | None = None,
         entropy_bins: int = 32, noise_window: int = 50, early_step: int = 500, shadow: bool = False,
-        step_count_key: NestedKey = "step_count", done_key: NestedKey = "done",
-        truncated_key: NestedKey = "truncated", terminated_key: NestedKey = "terminated",
-        reward_key: NestedKey = "reward",
+        shadow_drives_noise: bool = False, step_count_key: NestedKey = "step_count",
+        done_key: NestedKey = "done", truncated_key: NestedKey = "truncated",
+        terminated_key: NestedKey = "terminated", reward_key: NestedKey = "reward",
     ) -> None:
         super().__init__()
         if value_hook is not None:
@@ -104,7 +105,7 @@ class LEAST(LEASTBase):
             max_episodes=max_episodes, omega_scale=omega_scale, statistic=statistic, use_td_weight=use_td_weight,
             clip=clip, omega_band=omega_band, entropy_gamma=entropy_gamma, entropy_every=entropy_every,
             resize_step=resize_step, entropy_baseline=entropy_baseline, entropy_bins=entropy_bins,
-            noise_window=noise_window, early_step=early_step, shadow=shadow,
+            noise_window=noise_window, early_step=early_step, shadow=shadow, shadow_drives_noise=shadow_drives_noise,
         ))
         self.value_hook = value_hook
         self.step_count_key, self.done_key, self.truncated_key = step_count_key, done_key, truncated_key

@@ -27,7 +27,7 @@ __all__ = ["LEASTBase"]
 # The rule's options, read through the transform (``least.clip``, ``least.early_step``, ...).
 _RULE_OPTIONS = frozenset({
     "max_episode_steps", "start_frames", "omega_scale", "statistic", "use_td_weight", "clip", "omega_band",
-    "shadow", "entropy_gamma", "entropy_every", "entropy_bins", "noise_window", "early_step", "counters",
+    "shadow", "shadow_drives_noise", "entropy_gamma", "entropy_every", "entropy_bins", "noise_window", "early_step", "counters",
 })
 
 

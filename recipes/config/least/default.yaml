@@ -22,3 +22,5 @@ entropy_bins: 32         # bins of the histogram whose entropy is measured
 noise_window: 50         # m, the last episodes the stop rate β is computed over
 early_step: null         # e, a cut before this step counts as early for β; null: 0.5 L (TD3) / 0.4 L (SAC, REDQ),
                          # the paper's 500 / 400 at L = 1000
+noise_only: false        # true: LEAST never cuts (shadow mode), but its would-cuts drive β and so the noise
+                         # schedule exactly as cuts would: what LEAST's noise alone does on a task
