@@ -18,6 +18,7 @@ sys.path.insert(0, str(ROOT))
 
 from torchrl_least.analysis import quadrant_fractions, read_snapshot  # noqa: E402
 from torchrl_least.report import Run, find_runs  # noqa: E402
+from torchrl_least.report.cuts import active_frame  # noqa: E402
 from torchrl_least.report.quadrants import snapshot_means, snapshot_paths  # noqa: E402
 from torchrl_least.report.tables import replace_block  # noqa: E402
 from torchrl_least.training.diagnostics import STOP_STEPS_FILE, read_stop_steps  # noqa: E402
@@ -39,8 +40,8 @@ def finished_pairs(runs_dir: Path) -> list[tuple[Run, Run]]:
 
 
 def start_frame(run: Run) -> float:
-    """The frame LEAST may start cutting at (``least.start_frames``; 0 when the config does not say)."""
-    return float(run.config.get("least.start_frames") or 0)
+    """The first frame LEAST was active at (``least/active``): every "once active" cell counts from it."""
+    return active_frame(run)
 
 
 def percent(value: float, digits: int = 0) -> str:

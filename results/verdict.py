@@ -1,15 +1,25 @@
 """The verdict table that opens results/README.md, read from the committed run folders.
 
-One row per experiment: task, algorithm, budget, seeds (done of planned), the final IQM of the
-normalized scores [95 % CI] of both agents, frames to the vanilla agent's best mean evaluation
-(and their ratio), the final success rate (mazes), the share of LEAST's training episodes cut once
-it was active, and whether LEAST helped, with the reason. The rule for the last column, fixed
-before the runs were read:
+One row per experiment: task, algorithm, budget, seeds (done of planned), each agent's score IQM
+[95 % CI], the probability of improvement P(LEAST > vanilla) [95 % CI], the single final
+evaluation's IQM of both agents, frames to the vanilla agent's best mean evaluation (and their
+ratio), the final success rate (mazes), the share of LEAST's training episodes cut once it was
+active, and whether LEAST helped.
 
-- *unclear*: fewer seeds than planned, or LEAST's IQM is above vanilla's but its interval
-  reaches down to vanilla's IQM;
-- *yes*: LEAST's whole interval lies above vanilla's IQM (and, on a maze, it succeeds more often);
-- *no*: LEAST's IQM is at or below vanilla's, or, on a maze, neither agent reaches the goal.
+The rule, fixed on 2026-12-18 before any run of the fixed-count code was read, and not to be
+changed after seeing new runs:
+
+- A run's **score** is the mean normalized score of its last three evaluations (MuJoCo: 260k,
+  280k and 300k frames; the maze: 190k, 195k and 200k). A single evaluation swings too much to
+  carry a verdict (Walker2d's lead over its last three evaluations shrinks from 0.19 to 0.007).
+- Per task and agent: the IQM of the scores over seeds, with its 95 % stratified-bootstrap
+  interval (rliable).
+- Per task: rliable's probability of improvement P(LEAST > vanilla) over the seeds' scores, with
+  its 95 % stratified-bootstrap interval.
+- **yes** when that interval lies above 0.5; **no** when the estimate is at or below 0.5;
+  **unclear** otherwise. A row with fewer seeds than planned says so beside its verdict.
+
+Normalized scores: MuJoCo by D4RL's random / expert returns, the maze's 0–100 path score / 100.
 
 Run: ``python results/verdict.py [--write]`` (``--write`` replaces the table in results/README.md
 between its ``verdict`` markers; ``results/make_reports.sh`` does).
@@ -18,6 +28,7 @@ between its ``verdict`` markers; ``results/make_reports.sh`` does).
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import sys
 from pathlib import Path
@@ -27,32 +38,57 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "results")]  # the package, and results/run_pairs.py
 
-import run_pairs  # noqa: E402
 
-from torchrl_least.analysis import group_curve, iqm_interval, normalize_scores, sample_efficiency  # noqa: E402
+from torchrl_least.analysis import (  # noqa: E402
+    group_curve,
+    iqm_interval,
+    normalize_scores,
+    probability_of_improvement,
+    sample_efficiency,
+)
 from torchrl_least.report import find_runs, group_runs, score_metric, vanilla_of  # noqa: E402
+from torchrl_least.report.cuts import cut_share  # noqa: E402
 from torchrl_least.report.runs import final_score  # noqa: E402
 from torchrl_least.report.tables import replace_block  # noqa: E402
 from torchrl_least.report.tables import table as markdown_table  # noqa: E402
-from torchrl_least.training.episode_log import read_train_episodes  # noqa: E402
 
 # (folder, task, algorithm label, budget, planned seeds, the LEAST group's label)
 EXPERIMENTS = (
     ("results/pointmaze_small", "pointmaze-small", "SAC", 200_000, 5, "SAC+LEAST"),
-    ("results/walker2d_td3", "Walker2d-v5", "TD3", 300_000, 3, "TD3+LEAST"),
+    ("results/walker2d_td3", "Walker2d-v5", "TD3", 300_000, 5, "TD3+LEAST"),
     ("results/hopper_td3", "Hopper-v5", "TD3", 300_000, 3, "TD3+LEAST"),
     ("results/halfcheetah_td3", "HalfCheetah-v5", "TD3", 300_000, 3, "TD3+LEAST"),
 )
 MARKERS = "verdict"  # results/README.md's <!-- verdict:start --> ... <!-- verdict:end -->
+LAST_EVALUATIONS = 3  # a run's score: the mean of its last three evaluations
 
 
 def _finished(run) -> bool:
     return (run.path / "DONE").exists() or run.path.parent.name == "seeds_0_1_2"  # the first runs predate DONE
 
 
-def _normalized(task: str, groups) -> dict[str, np.ndarray]:
+def last_evaluations_score(run, metric: str, budget: int, count: int = LAST_EVALUATIONS) -> float:
+    """The mean of ``metric`` over the run's last ``count`` evaluations, which must end at ``budget``.
+
+    The evaluation period is read from the run's own log (the frames between its last two
+    evaluations), so a run that missed an evaluation is an error, not a shorter mean.
+    """
+    logged = run.scalars.get(metric)
+    if logged is None or len(logged) < count:
+        raise ValueError(f"{run.path}: fewer than {count} evaluations of {metric}")
+    frames, values = logged[-count:, 0], logged[-count:, 1]
+    period = logged[-1, 0] - logged[-2, 0]
+    expected = budget - period * np.arange(count - 1, -1, -1)
+    if not np.array_equal(frames, expected):
+        raise ValueError(f"{run.path}: the last {count} evaluations of {metric} are at {frames.tolist()}, "
+                         f"expected {expected.tolist()}")
+    return float(values.mean())
+
+
+def _normalized(task: str, groups, score) -> dict[str, np.ndarray]:
+    """Each group's runs' ``score(run, metric)``, normalized."""
     metric = score_metric(task)
-    raw = {g.label: np.array([final_score(run, metric) for run in g.runs]) for g in groups}
+    raw = {g.label: np.array([score(run, metric) for run in g.runs]) for g in groups}
     _, method = normalize_scores(task, [0.0])
     reference = None
     if method == "raw":
@@ -61,22 +97,22 @@ def _normalized(task: str, groups) -> dict[str, np.ndarray]:
     return {label: normalize_scores(task, values[np.isfinite(values)], reference)[0] for label, values in raw.items()}
 
 
+def verdict(improvement) -> str:
+    """The rule of the last column, from P(LEAST > vanilla) and its interval.
+
+    Examples:
+        >>> from torchrl_least.analysis import ProbabilityEstimate as P
+        >>> verdict(P(0.9, 0.6, 1.0, "")), verdict(P(0.5, 0.1, 0.9, "")), verdict(P(0.7, 0.3, 1.0, ""))
+        ('yes', 'no', 'unclear')
+    """
+    if improvement.probability <= 0.5:
+        return "no"
+    return "yes" if improvement.low > 0.5 else "unclear"
+
+
 def _cut_share(group) -> float:
-    """Share of the LEAST runs' training episodes cut once active (train_episodes.csv, else the logged windows)."""
-    shares = []
-    for run in group.runs:
-        start = float(run.config.get("least.start_frames") or 0)
-        episodes = read_train_episodes(run.path)
-        if episodes is not None and len(episodes["cut"]):
-            share = run_pairs.cut_share(episodes, start)
-            if not math.isnan(share):
-                shares.append(share)
-            continue
-        logged = run.scalars.get("least/cut_fraction")
-        if logged is not None and len(logged):
-            values = logged[logged[:, 0] > start, 1]
-            if values.size:
-                shares.append(float(values.mean()))
+    """The mean over the LEAST runs of the share of their training episodes cut once active (their counters)."""
+    shares = [share for share in (cut_share(run) for run in group.runs) if not math.isnan(share)]
     return float(np.mean(shares)) if shares else math.nan
 
 
@@ -99,12 +135,14 @@ def verdict_rows() -> list[list[str]]:
         least = next((g for g in groups if g.label == least_label), None)
         vanilla = vanilla_of(least, groups) if least is not None else None
         if least is None or vanilla is None:
-            rows.append([task, algorithm, f"{budget:,}", f"0 of {planned}", "—", "—", "—", "—", "—",
-                         "not run yet"])
+            rows.append([task, algorithm, f"{budget:,}", f"0 of {planned}", *["—"] * 8, "not run yet"])
             continue
         seeds = sorted(set(least.seeds) & set(vanilla.seeds))
-        finals = _normalized(task, [vanilla, least])
-        v_est, l_est = iqm_interval([finals[vanilla.label]]), iqm_interval([finals[least.label]])
+        scores = _normalized(task, [vanilla, least], functools.partial(last_evaluations_score, budget=budget))
+        finals = _normalized(task, [vanilla, least], final_score)
+        v_est, l_est = iqm_interval([scores[vanilla.label]]), iqm_interval([scores[least.label]])
+        improvement = probability_of_improvement(scores[least.label], scores[vanilla.label])
+        v_final, l_final = iqm_interval([finals[vanilla.label]]), iqm_interval([finals[least.label]])
         metric = score_metric(task)
         curves = [group_curve(g.scalars, metric) for g in (vanilla, least)]
         efficiency = sample_efficiency(*[(frames, values.mean(0)) for frames, values in curves])
@@ -113,23 +151,19 @@ def verdict_rows() -> list[list[str]]:
                   + ("not reached" if math.isnan(reached) else f"{reached:,.0f} ({efficiency['ratio']:.2f})"))
         maze = task.startswith("pointmaze-")
         success = f"{100 * _success(vanilla):.0f} % vs {100 * _success(least):.0f} %" if maze else "—"
+        answer = verdict(improvement)
         if len(seeds) < planned:
-            verdict = f"unclear: {len(seeds)} of {planned} seeds run"
-        elif maze and _success(vanilla) == 0 and _success(least) == 0:
-            verdict = "no: neither agent reaches the goal"
-        elif l_est.iqm <= v_est.iqm:
-            verdict = "no: LEAST's IQM is not above vanilla's"
-        elif l_est.low > v_est.iqm and (not maze or _success(least) > _success(vanilla)):
-            verdict = "yes: LEAST's interval lies above vanilla's IQM"
-        else:
-            verdict = "unclear: higher IQM, overlapping interval"
+            answer += f" ({len(seeds)} of {planned} seeds)"
         rows.append([task, algorithm, f"{budget:,}", f"{len(seeds)} of {planned}", _fmt_iqm(v_est), _fmt_iqm(l_est),
-                     frames, success, f"{100 * _cut_share(least):.1f} %", verdict])
+                     f"{improvement.probability:.2f} [{improvement.low:.2f}, {improvement.high:.2f}]",
+                     f"{v_final.iqm:.3f} vs {l_final.iqm:.3f}", frames, success,
+                     f"{100 * _cut_share(least):.1f} %", answer])
     return rows
 
 
 def table() -> str:
-    header = ["task", "algorithm", "frames", "seeds", "vanilla final IQM [95 % CI]", "LEAST final IQM [95 % CI]",
+    header = ["task", "algorithm", "frames", "seeds", "vanilla score IQM [95 % CI]", "LEAST score IQM [95 % CI]",
+              "P(LEAST > vanilla) [95 % CI]", "final-evaluation IQM: vanilla vs LEAST",
               "frames to vanilla's best: vanilla vs LEAST (ratio)", "final success (maze)",
               "training episodes cut once active", "did LEAST help here?"]
     return "\n".join(markdown_table(header, verdict_rows()))

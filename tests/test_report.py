@@ -78,7 +78,8 @@ def write_run(folder: Path, task: str, variant: str, seed: int, scores: list[flo
                    "train/critic_fau": 0.5 - 0.05 * i}
         metrics["train/episode_length"] = 50.0 - 10 * i * least
         if least:
-            metrics |= {"least/stop_rate": 0.1 * i, "least/num_cuts": 10.0 * i, "least/frames_to_time_limit": 100.0 * i,
+            metrics |= {"least/stop_rate": 0.1 * i, "least/num_cuts": 10.0 * i, "least/episodes": 40.0 * i,
+                        "least/active": float(frames >= 2000), "least/frames_to_time_limit": 100.0 * i,
                         "train/sigma": 0.01 * i, "least/cut_fraction": 0.25 * i, "least/median_cut_step": 5.0,
                         "eval/would_cut_fraction": 0.2, "eval/would_cut_return": -20.0 + i,
                         "eval/kept_return": -5.0 + i}
@@ -160,13 +161,14 @@ def test_report_command_writes_the_figures_and_the_known_numbers(runs_dir, tmp_p
     assert "| pointmaze-small | SAC | 0, 1 | 0.0 | 0.0 | 0.0 | 0.0 | 0.0 | 100.0 |" in report
     assert "| 0 | 0.2 | 10 | 5 | 0.0000 | 0.1000 | 0.1987 |" in report  # SAC's σ(β): σ* exactly at β = 0
     assert "| pointmaze-small | SAC | 2 | 0.5 | 0.35 |" in report  # FAU, first and last
-    # What LEAST cut: cut share = mean of the windows from start (2000) on, 0.25·{1, 2, 3}; median cut step
+    # What LEAST cut: cut share = the counters' cuts over episodes from the first active frame (2000)
+    # on, (30 - 10) / (120 - 40); median cut step
     # per run from its histogram file (1 and 2), else the logged window medians (5); episode length
     # before → after the start: 50 → mean(40, 30, 20) for LEAST, 50 → 50 for vanilla.
-    assert ("| pointmaze-small | SAC+LEAST | 2 | 0.3 ± 0 | 30 ± 0 | 0.5 ± 0 | 1.5 ± 0.5 | 50 ± 0 → 30 ± 0 "
+    assert ("| pointmaze-small | SAC+LEAST | 2 | 0.3 ± 0 | 30 ± 0 | 0.25 ± 0 | 1.5 ± 0.5 | 50 ± 0 → 30 ± 0 "
             "| 300 ± 0 |") in report
     assert "| pointmaze-small | SAC | 2 | — | — | — | — | 50 ± 0 → 50 ± 0 | — |" in report
-    assert "| pointmaze-medium | SAC+LEAST | 2 | 0.3 ± 0 | 30 ± 0 | 0.5 ± 0 | 5 ± 0 |" in report
+    assert "| pointmaze-medium | SAC+LEAST | 2 | 0.3 ± 0 | 30 ± 0 | 0.25 ± 0 | 5 ± 0 |" in report
     # The cut-step histogram, pooled over the two seeds: steps 1, 1, 2, 2, 2, 3.
     assert "| pointmaze-small | SAC+LEAST | 2 | 6 | 2 | 1 – 3 | 1.00 |" in report
     # The shadow evaluation: means over the evaluations from the start on (3 per run).
@@ -417,14 +419,48 @@ def _load_results_script(name: str):
 
 
 def test_the_verdict_table_reads_the_committed_runs():
-    """results/verdict.py: the Hopper row is the README's §1 numbers, read from the committed run folders."""
+    """results/verdict.py: each run scored by its last three evaluations, the verdict by P(LEAST > vanilla)."""
     verdict = _load_results_script("verdict")
     rows = {row[0]: row for row in verdict.verdict_rows()}
     hopper = rows["Hopper-v5"]
-    assert hopper[3] == "3 of 3" and hopper[4] == "0.402 [0.252, 0.648]" and hopper[5] == "0.330 [0.152, 0.465]"
-    assert hopper[6] == "300,000 vs 280,000 (0.93)" and hopper[-1].startswith("no:")
+    assert hopper[3] == "3 of 3" and hopper[4].startswith("0.271 ") and hopper[5].startswith("0.385 ")
+    assert hopper[6].startswith("0.78 [") and hopper[7] == "0.402 vs 0.330"  # the single final evaluation's IQM
+    assert hopper[8] == "300,000 vs 280,000 (0.93)" and hopper[-1] == "unclear"
+    assert rows["HalfCheetah-v5"][-2] == "2.4 %" and rows["HalfCheetah-v5"][-1] == "no"
+    assert rows["Walker2d-v5"][-1].endswith("(3 of 5 seeds)")
     assert set(rows) == {"pointmaze-small", "Walker2d-v5", "Hopper-v5", "HalfCheetah-v5"}
-    assert all(row[-1].split(":")[0] in ("yes", "no", "unclear", "not run yet") for row in rows.values())
+    assert all(row[-1].split(" ")[0] in ("yes", "no", "unclear", "not run yet") for row in rows.values())
+
+
+def test_a_score_and_a_cut_share_recomputed_from_the_committed_csvs():
+    """One run's last-three score and one cut share, recomputed here from the CSV files themselves."""
+    import csv
+
+    verdict = _load_results_script("verdict")
+    from torchrl_least.report import find_runs
+    from torchrl_least.report.cuts import active_frame, cut_share
+
+    def column(run_dir, name):
+        (path,) = (ROOT / run_dir).glob(f"*/scalars/{name}.csv")
+        with open(path) as file:
+            return np.array([[float(value) for value in row] for row in csv.reader(file)])
+
+    run_dir = "results/hopper_td3/band/least_seed2"
+    (run,) = [run for run in find_runs(ROOT / run_dir)[0]]
+    returns = column(run_dir, "eval/episode_return")
+    assert returns[-3:, 0].tolist() == [260_000, 280_000, 300_000]
+    assert verdict.last_evaluations_score(run, "eval/episode_return", 300_000) == pytest.approx(returns[-3:, 1].mean())
+    # HalfCheetah seed 0: active only at 150k (start 75k, then 150 stored episodes of 1,000 steps); 5 of 153 cut
+    run_dir = "results/halfcheetah_td3/least_seed0"
+    (run,) = [run for run in find_runs(ROOT / run_dir)[0]]
+    active, cuts, episodes = (column(run_dir, f"least/{name}") for name in ("active", "num_cuts", "episodes"))
+    first = active[active[:, 1] == 1.0][0, 0]
+    assert active_frame(run) == first == 150_000
+    at = episodes[:, 0] == first
+    assert (cuts[-1, 1] - cuts[at, 1][0], episodes[-1, 1] - episodes[at, 1][0]) == (5, 153)
+    assert cut_share(run) == pytest.approx(5 / 153)
+    with pytest.raises(ValueError, match="last 3 evaluations"):
+        verdict.last_evaluations_score(run, "eval/episode_return", 320_000)
 
 
 def test_the_maze_seed_table_reads_the_committed_runs():
@@ -454,9 +490,9 @@ def test_the_mujoco_seed_table_reads_the_committed_runs():
     assert [cheetah[(seed, "TD3")][2] for seed in "012"] == ["8,452", "8,362", "7,209"]
     assert [cheetah[(seed, "TD3+LEAST")][2] for seed in "012"] == ["8,280", "8,435", "7,037"]
     assert [cheetah[(seed, "TD3")][3].split(" ")[0] for seed in "012"] == ["8,452", "8,389", "7,209"]
-    # §2: the shadow view would cut 3.9 % of the evaluation episodes, the mean over the three seeds
+    # §2: the shadow view would cut 5.8 % of the evaluation episodes once active, the mean over the three seeds
     shares = [float(cheetah[(seed, "TD3+LEAST")][10].removesuffix(" %")) for seed in "012"]
-    assert abs(np.mean(shares) - 3.9) < 0.05
+    assert abs(np.mean(shares) - 5.8) < 0.05
     assert cheetah[("0", "TD3")][5:7] == ["—", "—"]  # vanilla: no cut columns
     walker = {(row[0], row[1]): row for row in mujoco_seeds.seed_rows(ROOT / "results" / "walker2d_td3")}
     least = walker[("0", "TD3+LEAST")]

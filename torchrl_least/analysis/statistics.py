@@ -16,11 +16,13 @@ __all__ = [
     "QUADRANTS",
     "REFERENCE_SCORES",
     "IQMEstimate",
+    "ProbabilityEstimate",
     "frames_to_reach",
     "group_curve",
     "iqm",
     "iqm_interval",
     "normalize_scores",
+    "probability_of_improvement",
     "quadrant_fractions",
     "sample_efficiency",
 ]
@@ -247,6 +249,66 @@ def iqm_interval(
     alpha = (1.0 - confidence) / 2
     low, high = np.percentile(samples, [100 * alpha, 100 * (1 - alpha)])
     return IQMEstimate(point, float(low), float(high), f"{method}, {reps} reps")
+
+
+@dataclass(frozen=True)
+class ProbabilityEstimate:
+    """P(X > Y): the probability that a run of X scores above a run of Y, with its confidence interval."""
+
+    probability: float
+    low: float
+    high: float
+    method: str
+
+
+def probability_of_improvement(
+    scores_x, scores_y, reps: int = 2000, confidence: float = 0.95, seed: int = 0
+) -> ProbabilityEstimate:
+    """rliable's probability of improvement P(X > Y) on one task, with its stratified-bootstrap interval.
+
+    P(X > Y) is the Mann-Whitney U statistic over the runs' pairs: the share of (x, y) pairs
+    with x > y, ties counting one half (Agarwal et al., 2021). The interval redraws X's and Y's
+    runs independently. With rliable unavailable, the same in NumPy.
+
+    Examples:
+        >>> probability_of_improvement([0.5, 0.6, 0.7], [0.4, 0.45, 0.8]).probability
+        0.6666666666666666
+    """
+    x = np.asarray(scores_x, dtype=np.float64).ravel()
+    y = np.asarray(scores_y, dtype=np.float64).ravel()
+    if x.size == 0 or y.size == 0 or not (np.isfinite(x).all() and np.isfinite(y).all()):
+        raise ValueError(f"scores_x and scores_y must be non-empty and finite, got {x!r} and {y!r}")
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
+
+    def u_statistic(a: np.ndarray, b: np.ndarray) -> float:
+        return float(((a[:, None] > b[None, :]) + 0.5 * (a[:, None] == b[None, :])).mean())
+
+    point = u_statistic(x, y)
+    try:
+        from rliable import library as rly
+        from rliable import metrics as rly_metrics
+    except Exception as err:  # rliable's imports (arch, pandas) fail in many ways
+        method = f"NumPy stratified bootstrap (rliable unavailable: {type(err).__name__})"
+    else:
+        global_state = np.random.get_state()  # rliable resamples with NumPy's global RNG
+        np.random.seed(seed)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", FutureWarning)
+                _, intervals = rly.get_interval_estimates(
+                    {"pair": (x[:, None], y[:, None])}, rly_metrics.probability_of_improvement, reps=reps,
+                    confidence_interval_size=confidence, random_state=np.random.RandomState(seed),
+                )
+        finally:
+            np.random.set_state(global_state)
+        low, high = np.asarray(intervals["pair"]).ravel()
+        return ProbabilityEstimate(point, float(low), float(high), f"rliable stratified bootstrap, {reps} reps")
+    rng = np.random.default_rng(seed)
+    samples = [u_statistic(x[rng.integers(0, x.size, x.size)], y[rng.integers(0, y.size, y.size)]) for _ in range(reps)]
+    alpha = (1.0 - confidence) / 2
+    low, high = np.percentile(samples, [100 * alpha, 100 * (1 - alpha)])
+    return ProbabilityEstimate(point, float(low), float(high), f"{method}, {reps} reps")
 
 
 def quadrant_fractions(q, td_error, q_split: float | None = None, td_split: float | None = None) -> np.ndarray:

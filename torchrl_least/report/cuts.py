@@ -23,8 +23,11 @@ from torchrl_least.training.diagnostics import STOP_STEPS_FILE, read_stop_steps
 __all__ = [
     "LEAST_METRICS",
     "SHADOW_METRICS",
+    "active_frame",
     "cut_diagnostics_section",
+    "cut_share",
     "least_stats_section",
+    "mean_after",
     "noise_schedule_section",
 ]
 
@@ -96,10 +99,34 @@ _LEAST_PANEL_TITLES = {
 }
 
 
-def _start_frame(run: Run) -> float:
-    """The frame LEAST may start cutting at in ``run`` (0 when the config does not say)."""
+def active_frame(run: Run) -> float:
+    """The first logged frame at which LEAST was active in ``run`` (``least/active`` = 1).
+
+    Every "once active" figure counts from it. It can lie well past ``least.start_frames``:
+    LEAST also waits for ``init_episodes`` stored episodes (HalfCheetah: 150 episodes of 1,000
+    steps, so 150k against a start of 75k). A run that logged no ``least/active`` falls back on
+    ``least.start_frames`` (0 when the config does not say either).
+    """
+    active = run.scalars.get("least/active")
+    if active is not None and (active[:, 1] == 1.0).any():
+        return float(active[active[:, 1] == 1.0][0, 0])
     value = run.config.get("least.start_frames")
     return float(value) if isinstance(value, (int, float)) else 0.0
+
+
+def cut_share(run: Run) -> float:
+    """The share of ``run``'s training episodes that ended after :func:`active_frame` that LEAST cut.
+
+    From the transform's own counters (``least/num_cuts``, ``least/episodes``) at the active
+    frame and at the end; NaN where the run logged neither or no episode ended after it.
+    """
+    cuts, episodes = run.scalars.get("least/num_cuts"), run.scalars.get("least/episodes")
+    if cuts is None or episodes is None or not len(cuts) or not len(episodes):
+        return math.nan
+    start = active_frame(run)
+    at_start = [np.interp(start, values[:, 0], values[:, 1], left=0.0) for values in (cuts, episodes)]
+    ended = episodes[-1, 1] - at_start[1]
+    return float((cuts[-1, 1] - at_start[0]) / ended) if ended > 0 else math.nan
 
 
 def mean_after(run: Run, metric: str, start: float, reduce: Callable[[np.ndarray], float] = np.mean) -> float:
@@ -122,7 +149,7 @@ def least_stats_section(groups: Sequence[Group], out: Path) -> list[str]:
         for metric in LEAST_METRICS:
             shown = task_groups if metric == "train/episode_length" else least_groups
             panels.append((f"{task}: {_LEAST_PANEL_TITLES[metric]}", metric, {g.label: g.scalars for g in shown}))
-        start = max(_start_frame(run) for g in least_groups for run in g.runs)
+        start = max(active_frame(run) for g in least_groups for run in g.runs)
         for group in task_groups:
             length_before = [_mean_between(run, "train/episode_length", 0.0, start) for run in group.runs]
             length_after = [mean_after(run, "train/episode_length", start) for run in group.runs]
@@ -132,10 +159,10 @@ def least_stats_section(groups: Sequence[Group], out: Path) -> list[str]:
                 continue
             finals = {metric: [final_score(run, metric) for run in group.runs]
                       for metric in ("least/stop_rate", "least/num_cuts", "least/frames_to_time_limit")}
-            cut_share = [mean_after(run, "least/cut_fraction", start) for run in group.runs]
+            shares = [cut_share(run) for run in group.runs]
             median_step = [_run_median_cut_step(run) for run in group.runs]
             rows.append([task, group.label, len(group.runs), _mean_std(finals["least/stop_rate"]),
-                         _mean_std(finals["least/num_cuts"]), _mean_std(cut_share), _mean_std(median_step),
+                         _mean_std(finals["least/num_cuts"]), _mean_std(shares), _mean_std(median_step),
                          f"{_mean_std(length_before)} → {_mean_std(length_after)}",
                          _mean_std(finals["least/frames_to_time_limit"])])
     if not panels:
@@ -146,9 +173,10 @@ def least_stats_section(groups: Sequence[Group], out: Path) -> list[str]:
               "(`least/cut_fraction`), the median intra-episode step of the cuts (`least/median_cut_step`, "
               "0-based) and the frames per training episode of every group (`train/episode_length`), each "
               "a window mean, mean ± std over seeds.", "", "![LEAST stats](least_stats.png)", "",
-              "Cut share: the mean of the logged windows from LEAST's start on; median cut step: over all of "
+              "Cut share: the training episodes LEAST cut among those that ended after the first frame it "
+              "was active (`least/active`), from its counters, mean over seeds; median cut step: over all of "
               "a run's cuts (`least_stop_steps.csv`, else the mean of the logged window medians); episode "
-              "length: mean of the logged windows before → from LEAST's start. *Frames to the time limit* "
+              "length: mean of the logged windows before → from the frame LEAST was active. *Frames to the time limit* "
               "sums `L − 1 − i` over the cuts (`least/frames_to_time_limit`): an upper bound on the frames "
               "the cuts saved, not a saving, since a cut episode may have ended sooner by itself.", ""]
     return lines + table(["task", "group", "seeds", "final β", "cuts", "share of episodes cut", "median cut step",
@@ -203,7 +231,7 @@ def cut_diagnostics_section(groups: Sequence[Group], out: Path) -> list[str]:
         for group in task_groups:
             if group.label not in with_shadow:
                 continue
-            start = max(_start_frame(run) for run in group.runs)
+            start = max(active_frame(run) for run in group.runs)
             means = {metric: [mean_after(run, metric, start) for run in group.runs] for metric in SHADOW_METRICS}
             evals = sum(int((run.scalars["eval/would_cut_fraction"][:, 0] >= start).sum())
                         for run in group.runs if "eval/would_cut_fraction" in run.scalars)

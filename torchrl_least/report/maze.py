@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from torchrl_least.analysis import get_pyplot, read_eval_positions, save_figure
-from torchrl_least.report.cuts import _start_frame
+from torchrl_least.report.cuts import active_frame
 from torchrl_least.report.runs import Group, Run
 from torchrl_least.report.tables import table
 from torchrl_least.training.episode_log import read_train_episodes
@@ -152,7 +152,7 @@ def maze_section(groups: Sequence[Group], out: Path) -> list[str]:
             xy = np.stack([episodes["x"], episodes["y"]], 1)
             last_training.append(xy[-LAST_TRAINING_EPISODES:])
             train_trapped.append(float(in_trap(xy[-LAST_TRAINING_EPISODES:], size).mean()))
-            after = episodes["frames"] > _start_frame(run)
+            after = episodes["frames"] > active_frame(run)
             cuts.append(np.column_stack([xy[episodes["cut"]], episodes["length"][episodes["cut"]]]))
             kept.append(xy[after & ~episodes["cut"]])
             total = float(run.config.get("collector.total_frames", episodes["frames"].max()))
@@ -173,7 +173,7 @@ def maze_section(groups: Sequence[Group], out: Path) -> list[str]:
                 warnings.simplefilter("ignore", RuntimeWarning)
                 cut_share, trap_share = np.nanmean([s[0] for s in series], 0), np.nanmean([s[1] for s in series], 0)
             time_series.append((group, cut_share, trap_share,
-                                float(np.mean([_start_frame(run) for run in group.runs])),
+                                float(np.mean([active_frame(run) for run in group.runs])),
                                 float(group.runs[0].config.get("collector.total_frames", 1))))
     trap = ", ".join(f"{group.task.removeprefix('pointmaze-')}: cells {trap_cells(size)}" for group, size in mazes[:1])
     lines += ["Final scores per run (its last evaluation), mean ± std over seeds: the success rate (evaluation "
