@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test test-fast lint demo bench bench-throughput clean
+.PHONY: venv test test-fast lint demo bench bench-throughput bench-gpu clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -36,6 +36,11 @@ bench: $(STAMP)
 # Ours (LEAST off / on) beside Stable-Baselines3, which the script installs in .venv-sb3 on first use.
 bench-throughput: $(STAMP)
 	MUJOCO_GL=egl $(PY) benchmarks/throughput.py
+
+# For whoever has a GPU: the update, TD3/SAC+LEAST with the env on the CPU, DrQ-v2+LEAST (benchmarks/README.md).
+bench-gpu: $(STAMP)
+	MUJOCO_GL=egl $(PY) benchmarks/update_device_check.py --device cuda
+	MUJOCO_GL=egl $(PY) benchmarks/drq_device_check.py --device cuda
 
 clean:
 	rm -rf $(VENV) .venv-sb3

@@ -11,7 +11,10 @@ works too, so the script is tested where no GPU is lent). Two parts:
    tensors, no tensordict: the floor an eager update can reach) and the same under
    ``torch.compile``, which is what a compile-friendly fused update would give;
 2. the recipe end to end on HalfCheetah-v5 at UTD 1 (LEAST off), its ``time/training_fps``;
-   skipped with ``--update-only``.
+   skipped with ``--update-only``;
+3. short TD3+LEAST and SAC+LEAST trainings on ``--device`` with the env stepping on the CPU
+   (LEAST active after the warm-up, so its value hook moves every transition to the critic's
+   device and back): each must finish with LEAST active; skipped with ``--update-only``.
 
     python benchmarks/update_device_check.py --device cuda
     python benchmarks/update_device_check.py --device cpu --update-only --algorithm td3
@@ -249,6 +252,25 @@ def main() -> None:
         print(f"recipes/{args.algorithm}_least.py on {args.device}, UTD 1, LEAST off: "
               f"{_recipe_fps(log_dir, args.algorithm):.1f} "
               f"training frames/s (peak RSS {peak:.0f} MiB)")
+        for algorithm in ("td3", "sac"):  # LEAST on: the hook on the device, the env on the CPU
+            log_dir = Path(tmp) / f"{algorithm}_least"
+            command = recipe_command(algorithm, True, bench_args, log_dir) + [f"device={args.device}"]
+            _wait(_spawn(command, Path(tmp), None), f"{algorithm}+LEAST recipe")
+            active = _last_logged(log_dir, "least/active")
+            print(f"recipes/{algorithm}_least.py on {args.device}, LEAST on (env on the CPU): "
+                  f"{_recipe_fps(log_dir, algorithm):.1f} training frames/s, least/active {active:.0f}, "
+                  f"cuts {_last_logged(log_dir, 'least/num_cuts'):.0f}")
+            if active != 1.0:
+                raise SystemExit(f"{algorithm}+LEAST on {args.device}: LEAST never became active")
+
+
+def _last_logged(log_dir: Path, name: str) -> float:
+    """The last value of a scalar a recipe logged under ``log_dir`` (CSV logger)."""
+    import csv
+
+    (path,) = log_dir.glob(f"*/scalars/{name}.csv")
+    with open(path) as file:
+        return float(list(csv.reader(file))[-1][1])
 
 
 if __name__ == "__main__":

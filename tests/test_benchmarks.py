@@ -85,3 +85,21 @@ def test_checkpoint_buffer_benchmark_round_trips_the_recipes_transition_layout(t
     assert "next.reward" in layout and config["checkpoint"]["save_buffer"] is True  # the default
     transitions = checkpoint_buffer.random_transitions(layout, 64)
     assert transitions.batch_size == torch.Size([64]) and transitions["next", "done"].dtype == torch.bool
+
+
+@pytest.mark.slow
+def test_update_device_check_trains_td3_and_sac_with_least_on_the_device(tmp_path):
+    """The GPU check's end-to-end part, run on the CPU: both trainings finish with LEAST active."""
+    import os
+    import subprocess
+
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "update_device_check.py"), "--device", "cpu", "--algorithm", "td3",
+         "--train-frames", "400", "--updates", "1", "--repeats", "1"],
+        cwd=tmp_path, env=dict(os.environ, MUJOCO_GL="egl", OMP_NUM_THREADS="1"), capture_output=True, text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for algorithm in ("td3", "sac"):
+        assert f"recipes/{algorithm}_least.py on cpu, LEAST on (env on the CPU)" in proc.stdout
+    assert proc.stdout.count("least/active 1,") == 2

@@ -291,3 +291,51 @@ def test_prepared_fast_path_equals_the_fused_call_and_follows_parameter_changes(
         if change != "none":
             assert not torch.equal(q, previous_q), change  # the change reached the numbers
         previous_q = q
+
+
+@pytest.mark.parametrize("make_loss", [make_td3_loss, make_sac_loss])
+def test_the_hook_computes_where_the_critic_parameters_are(make_loss):
+    """The device comes from the parameters' tensors (a TorchRL loss's parameter TensorDict says None).
+
+    With the critic on another device than the env (here ``meta``, as a GPU would be), the
+    transition moves there; a hook that read ``critic_params.device`` never moved it, and the
+    first step failed with a device mismatch on a GPU.
+    """
+    loss = make_loss(OBS, ACT, SPEC)
+    assert loss.qvalue_network_params.device is None  # what the hook must not rely on
+    hook = LEASTValueHook.from_loss(loss)
+    assert hook.device == torch.device("cpu")
+    loss.to("meta")  # the loss moves after the hook was made, as a recipe may do
+    assert hook.device == torch.device("meta")
+    seen = []
+
+    class Seen(Exception):
+        pass
+
+    def spy(transition):  # meta tensors hold no data: record where the transition went, then stop
+        seen.append(transition["observation"].device)
+        raise Seen
+
+    for path in ("_fused_values", "_module_values"):
+        setattr(hook, path, spy)
+    with pytest.raises(Seen):
+        hook(transition())
+    assert seen == [torch.device("meta")]
+
+
+def test_exploration_type_reaches_the_actor_on_the_fused_path_too():
+    """SAC's actor is fused for its deterministic action; another exploration type runs the module."""
+    loss = make_sac_loss(OBS, ACT, SPEC)
+    deterministic = LEASTValueHook.from_loss(loss)
+    assert deterministic._fused_actor is not None
+    random = LEASTValueHook(loss.actor_network, loss.qvalue_network, critic_params=loss.qvalue_network_params,
+                            target_critic_params=loss.target_qvalue_network_params,
+                            actor_params=loss.actor_network_params, exploration_type=ExplorationType.RANDOM)
+    assert random._fused_actor is None
+    td = transition()
+    torch.manual_seed(0)
+    first = random(td.clone())[LEAST_KEYS.td_error]
+    second = random(td.clone())[LEAST_KEYS.td_error]
+    assert not torch.equal(first, second)  # π(s') was sampled: G differs between calls
+    torch.testing.assert_close(deterministic(td.clone())[LEAST_KEYS.td_error],
+                               deterministic(td.clone())[LEAST_KEYS.td_error])

@@ -121,11 +121,13 @@ class LEASTValueHook(TensorDictModuleBase):
         self._vmap_critic = _vmap_func(critic, (0, 0), randomness="different") if critic_params.batch_dims else None
         self._param_dtype = next(iter(critic_params.values(True, True))).dtype
         self._fused_critic = fused_mlp_forward(critic)
-        # π is fused too when it is one of TorchRL's usual actors (see fused_actor_forward);
-        # otherwise it runs as a module, swapping in actor_params unless they are its own.
+        # π is fused too when it is one of TorchRL's usual actors (see fused_actor_forward) and
+        # its deterministic action is asked for; otherwise it runs as a module under
+        # exploration_type, swapping in actor_params unless they are its own.
         if actor_params is None:
             actor_params = TensorDict.from_module(actor)  # views of the live parameters
-        self._fused_actor = fused_actor_forward(actor)
+        fused_actor = fused_actor_forward(actor) if exploration_type is ExplorationType.DETERMINISTIC else None
+        self._fused_actor = fused_actor
         if self._fused_actor is None and _same_tensors(actor_params, actor):
             actor_params = None
         self.__dict__["_actor_params"] = actor_params
@@ -186,10 +188,21 @@ class LEASTValueHook(TensorDictModuleBase):
                     next_td = self._actor(next_td)
         return q, self._reduce(self._critic_values(next_td, self._target_critic_params))
 
+    @property
+    def device(self) -> torch.device:
+        """Where the critic's parameters are, so where the hook computes (the env may step elsewhere).
+
+        Read from a parameter tensor at each call: a TorchRL loss's parameter TensorDict reports no
+        device of its own (``None``), and moving the loss replaces its tensors.
+        """
+        return next(iter(self._critic_params.values(True, True))).device
+
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        device = self._critic_params.device
-        transition = tensordict if device is None or tensordict.device == device else tensordict.to(device)
+        device = self.device
+        # an env on the CPU, its tensordict often without a device, and a critic there: no move
+        here = tensordict.device == device or (tensordict.device is None and device.type == "cpu")
+        transition = tensordict if here else tensordict.to(device)
         action = transition[self.action_key]
         if action.dtype != self._param_dtype:
             # an env's inverse transforms (DoubleToFloat on DMC) can turn the policy's action back
@@ -205,7 +218,7 @@ class LEASTValueHook(TensorDictModuleBase):
         # γ stays a tensor when the estimator holds one (no host sync per step)
         gamma = self._gamma() if callable(self._gamma) else self._gamma
         td_error = next_value.mul_(gamma).masked_fill_(terminated, 0.0).add_(reward).sub_(q).abs_()
-        out_device = tensordict.device
+        out_device = tensordict.device or tensordict[self.action_key].device  # back where the env's data is
         tensordict.set(LEAST_KEYS.q, q.unsqueeze(-1).to(out_device))
         tensordict.set(LEAST_KEYS.td_error, td_error.unsqueeze(-1).to(out_device))
         return tensordict
