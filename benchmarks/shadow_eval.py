@@ -32,7 +32,7 @@ import torch
 
 from torchrl_least import LEAST, LEASTValueHook
 from torchrl_least.training import make_critic, make_eval_env, resolve_config
-from torchrl_least.training.metrics import evaluate
+from torchrl_least.training.evaluation import evaluate
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "recipes" / "config"
 

@@ -79,7 +79,7 @@ def mean_from(metrics: dict, name: str, start: int) -> float:
 def least_summary(least: dict, run_dir: Path, start: int) -> str:
     """What LEAST cut in training and what its shadow said of the evaluation episodes, in one phrase."""
     from torchrl_least.training import STOP_STEPS_FILE, read_stop_steps
-    from torchrl_least.training.metrics import histogram_median
+    from torchrl_least.training.batch_metrics import histogram_median
 
     steps = run_dir / STOP_STEPS_FILE
     counts = read_stop_steps(steps) if steps.exists() else None

@@ -73,22 +73,3 @@ def test_nothing_points_outside_the_repository_for_its_design():
     design = (ROOT / "docs" / "design.md").read_text()
     for section in ("## 2. Parts and data flow", "## 3. The stopping rule", "## 5. Shadow mode", "## 6. Runs"):
         assert section in design
-
-
-# Names the split moved to new modules, still importable where they lived (older code imports them).
-OLD_HOMES = {
-    "torchrl_least.training.builders": [
-        "close_logger", "make_logger", "prepare_run_dir",  # now in training/loggers.py
-        "Bf16Loss", "ForeachSoftUpdate", "bf16_unsupported", "make_adam", "make_fused_loss", "maybe_compile",
-    ],
-    "torchrl_least.training.metrics": ["append_eval_positions", "critic_fau", "fraction_active_units", "ReplaySnapshot"],
-}
-
-
-@pytest.mark.parametrize("module", sorted(OLD_HOMES))
-def test_names_moved_by_the_split_still_import_from_their_old_module(module):
-    import importlib
-
-    old = importlib.import_module(module)
-    missing = [name for name in OLD_HOMES[module] if not hasattr(old, name)]
-    assert not missing, f"{module} no longer provides {missing}"

@@ -227,16 +227,26 @@ def test_stop_rate_is_written_at_reset_and_read_by_policy():
     assert math.isnan(reset_td[LEAST_KEYS.q].item())
 
 
-def test_a_first_version_state_dict_loads_with_the_renamed_counter_and_no_returns():
+def test_a_nested_transformed_env_runs_a_deep_clone_whose_state_is_its_own():
+    """TorchRL clones the inner transforms of a TransformedEnv built on a TransformedEnv.
+
+    The live LEAST is the one in ``env.transform``; it must be a whole copy (its buffers the ones
+    its rule writes), and the user's handle stays as it was.
+    """
+    from torchrl.envs import RewardSum
+
     least = LEAST(None, max_episode_steps=10, init_episodes=2)
-    state = least.state_dict()
-    extra = dict(state["_extra_state"])
-    extra["frames_saved"] = extra.pop("frames_to_time_limit") + 7
-    del extra["num_would_cut"]
-    old = {key: value for key, value in state.items() if key not in (
-        "stop_step_counts", "episode_return_sums", "episode_first_stop", "reflection_set.episode_returns")}
-    old["_extra_state"] = extra
-    restored = LEAST(None, max_episode_steps=10, init_episodes=2)
-    restored.load_state_dict(old)
-    assert restored.frames_to_time_limit == 7 and restored.num_would_cut == 0
-    assert restored.stop_step_counts.sum() == 0 and restored.reflection_set.episode_returns.isnan().all()
+    q_stream = torch.linspace(1.0, 2.0, 40).reshape(40, 1)
+    inner = TransformedEnv(GymEnv("Pendulum-v1"), Compose(StepCounter(10), ScriptedValues(q_stream, torch.ones(40, 1)),
+                                                         least))
+    env = TransformedEnv(inner, RewardSum())
+    live = next(t for t in env.transform if isinstance(t, LEAST))
+    assert live is not least and live.rule is not least.rule
+    env.set_seed(0)
+    env.rollout(35, break_when_any_done=False)
+    assert live.frames_seen == 35 and least.frames_seen == 0 and least.episodes_seen == 0
+    state = live.state_dict()
+    for name in ("episode_traces", "episode_return_sums", "early_cut_window", "stop_step_counts"):
+        assert state[name].data_ptr() == getattr(live.rule, name).data_ptr(), name
+    assert state["reflection_set.history"].data_ptr() == live.rule.reflection_set.history.data_ptr()
+    assert torch.isfinite(state["reflection_set.history"]).any()

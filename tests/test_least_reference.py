@@ -119,11 +119,17 @@ class NumpyLEAST:
         return float(np.mean(window)) if window else 0.0
 
 
-def drive(transform, reference, q_stream, td_stream, terminate_stream):
-    """Run both through the same stream; returns (stops, ref_stops, thresholds, ref_thresholds)."""
+def drive(transform, reference, q_stream, td_stream, terminate_stream, step_count=None, t0=0):
+    """Run both through the same stream; returns the per-step outputs of both (``out``).
+
+    ``step_count`` (the ``out["step_count"]`` of an earlier drive) continues the episodes in
+    progress without a reset, ``t0`` the reward stream; the reference then starts its episodes
+    afresh, so compare only the transform.
+    """
     steps_total, num_envs = q_stream.shape
-    step_count = torch.zeros(num_envs, 1, dtype=torch.long)
-    transform._reset(None, _reset_td(num_envs, step_count))
+    if step_count is None:
+        step_count = torch.zeros(num_envs, 1, dtype=torch.long)
+        transform._reset(None, _reset_td(num_envs, step_count))
     traces_q = np.full((num_envs, L), np.nan, np.float32)
     traces_td = np.full((num_envs, L), np.nan, np.float32)
     return_sums = np.zeros(num_envs)
@@ -143,7 +149,7 @@ def drive(transform, reference, q_stream, td_stream, terminate_stream):
                 "done": terminated | truncated,
                 LEAST_KEYS.q: torch.from_numpy(q_stream[t]).view(num_envs, 1),
                 LEAST_KEYS.td_error: torch.from_numpy(td_stream[t]).view(num_envs, 1),
-                "reward": torch.from_numpy(_reward(t, num_envs)).view(num_envs, 1),
+                "reward": torch.from_numpy(_reward(t0 + t, num_envs)).view(num_envs, 1),
             },
             batch_size=[num_envs],
         )
@@ -168,7 +174,7 @@ def drive(transform, reference, q_stream, td_stream, terminate_stream):
             finite = np.isfinite(q) and np.isfinite(td)
             traces_q[b, i] = q if finite else np.nan
             traces_td[b, i] = td if finite else np.nan
-            return_sums[b] += _reward(t, num_envs)[b]
+            return_sums[b] += _reward(t0 + t, num_envs)[b]
             tau = reference.threshold(i, traces_q[b, i], traces_td[b, i])
             ends_by_itself = bool(terminated[b]) or i + 1 >= L  # a natural end is never a cut
             stop = bool(np.isfinite(tau) and finite and q < tau and not ends_by_itself)
@@ -187,6 +193,7 @@ def drive(transform, reference, q_stream, td_stream, terminate_stream):
         if done.any():
             reset_td = _reset_td(num_envs, step_count)
             transform._reset(TensorDict({"_reset": done}, [num_envs]), reset_td)
+    out["step_count"] = step_count
     return out
 
 
@@ -464,3 +471,70 @@ def test_noise_only_lets_the_would_cuts_drive_beta_and_never_cuts():
     assert noise_only.num_would_cut == plain_shadow.num_would_cut > 0
     with pytest.raises(ValueError, match="shadow_drives_noise"):
         LEAST(None, max_episode_steps=L, shadow_drives_noise=True)
+
+
+def _assert_same_state(a, b):
+    state_a, state_b = a.state_dict(), b.state_dict()
+    assert state_a.keys() == state_b.keys()
+    for key, value in state_a.items():
+        if torch.is_tensor(value):
+            torch.testing.assert_close(state_b[key], value, rtol=0, atol=0, equal_nan=True, msg=key)
+        else:
+            assert state_b[key] == value, key
+
+
+def _copies(transform):
+    """The ways a transform is copied: deepcopy, pickle (a ParallelEnv worker), torch.save, assign-load."""
+    import copy
+    import io
+    import pickle
+
+    buffer = io.BytesIO()
+    torch.save(transform, buffer)
+    buffer.seek(0)
+    assigned = LEAST(None, max_episode_steps=L, **SHADOW_CONFIG)
+    assigned.load_state_dict({key: value.clone() if torch.is_tensor(value) else value
+                              for key, value in transform.state_dict().items()}, assign=True)
+    return {"deepcopy": copy.deepcopy(transform), "pickle": pickle.loads(pickle.dumps(transform)),
+            "torch.save": torch.load(buffer, weights_only=False), "assign": assigned, "clone": transform.clone()}
+
+
+@pytest.mark.parametrize("how", ["deepcopy", "pickle", "torch.save", "assign", "clone"])
+def test_a_copied_transform_decides_and_saves_like_the_original(how):
+    """After a copy, pushes and counters go to the copy's own tensors, and its state_dict saves them.
+
+    A NumPy view cached on the old tensor would take the pushes while ``state_dict()`` saved
+    the copy's untouched (NaN) history.
+    """
+    q, td, terminate = make_stream(seed=15, steps_total=1200)
+    original = LEAST(None, max_episode_steps=L, **SHADOW_CONFIG)
+    first = drive(original, NumpyLEAST(**SHADOW_CONFIG), q[:600], td[:600], terminate[:600])
+    copied = _copies(original)[how]
+    assert copied.rule is not original.rule and copied.reflection_set is not original.reflection_set
+    before = original.reflection_set.history.clone()
+    a = drive(original, NumpyLEAST(**SHADOW_CONFIG), q[600:], td[600:], terminate[600:], step_count=first["step_count"])
+    b = drive(copied, NumpyLEAST(**SHADOW_CONFIG), q[600:], td[600:], terminate[600:], step_count=first["step_count"])
+    # (both continue at t = 0 of the reward stream: the same rewards for both)
+    assert a["stop"].any()
+    np.testing.assert_array_equal(a["stop"], b["stop"])
+    np.testing.assert_array_equal(a["thr"], b["thr"])
+    _assert_same_state(original, copied)
+    assert not torch.equal(copied.reflection_set.history.nan_to_num(7.0), before.nan_to_num(7.0))
+
+
+def test_a_state_dict_round_trip_mid_episode_continues_the_same_episodes():
+    """Saved in the middle of episodes and loaded into a fresh transform: no reset, the same decisions."""
+    q, td, terminate = make_stream(seed=16, steps_total=1200)
+    uninterrupted = LEAST(None, max_episode_steps=L, **SHADOW_CONFIG)
+    whole = drive(uninterrupted, NumpyLEAST(**SHADOW_CONFIG), q, td, terminate)
+    first_half = LEAST(None, max_episode_steps=L, **SHADOW_CONFIG)
+    first = drive(first_half, NumpyLEAST(**SHADOW_CONFIG), q[:601], td[:601], terminate[:601])
+    assert (first["step_count"] > 0).all()  # every env is in the middle of an episode
+    restored = LEAST(None, max_episode_steps=L, **SHADOW_CONFIG)
+    restored.load_state_dict(first_half.state_dict())
+    second = drive(restored, NumpyLEAST(**SHADOW_CONFIG), q[601:], td[601:], terminate[601:],
+                   step_count=first["step_count"], t0=601)
+    np.testing.assert_array_equal(second["stop"], whole["stop"][601:])
+    np.testing.assert_array_equal(second["thr"], whole["thr"][601:])
+    np.testing.assert_array_equal(second["rate"], whole["rate"][601:])
+    _assert_same_state(uninterrupted, restored)

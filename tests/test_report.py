@@ -34,7 +34,7 @@ from torchrl_least.analysis import (
 from torchrl_least.report import find_runs, group_runs, vanilla_of
 from torchrl_least.training import TRAIN_EPISODES_FILE, resolve_config
 from torchrl_least.training.diagnostics import STOP_STEPS_FILE, write_stop_steps
-from torchrl_least.training.metrics import append_eval_positions
+from torchrl_least.training.evaluation import append_eval_positions
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG_DIR = ROOT / "recipes" / "config"

@@ -50,16 +50,3 @@ def test_the_rule_refuses_bad_options_naming_them():
     rule.allocate(1)
     with pytest.raises(ValueError, match="reached step 4 but max_episode_steps=3"):
         rule.record(np.array([3]), np.ones((3, 1), np.float32))
-
-
-def test_a_copied_rule_writes_into_its_own_tensors():
-    """A pickled or deep-copied rule (a ParallelEnv worker's) keeps its NumPy views on its tensors."""
-    import copy
-    import pickle
-
-    rule = StopRule(max_episode_steps=4, init_episodes=1, entropy_gamma=None)
-    rule.allocate(2)
-    for clone in (copy.deepcopy(rule), pickle.loads(pickle.dumps(rule))):
-        clone.record(np.array([0, 1]), np.ones((3, 2), np.float32), np.full(2, 2.0, np.float32))
-        assert clone.episode_traces[0, 0, 0] == 1.0 and clone.episode_return_sums.tolist() == [2.0, 2.0]
-        assert np.isnan(rule.episode_traces[0, 0, 0])  # the original is untouched

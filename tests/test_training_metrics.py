@@ -25,7 +25,7 @@ from torchrl_least.training import (
     resolve_config,
     snapshot_path,
 )
-from torchrl_least.training.metrics import append_eval_positions
+from torchrl_least.training.evaluation import append_eval_positions
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "recipes" / "config"
 

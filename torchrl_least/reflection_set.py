@@ -264,12 +264,21 @@ class ReflectionSet(nn.Module):
         return histogram_entropy(self._history[0, self._active_index()], bins=bins)
 
     # -- state -----------------------------------------------------------------------------
+    # The NumPy view of ``history`` must follow the tensor: a copy (deepcopy, pickle: a
+    # ParallelEnv worker, ``torch.save(module)``) or ``load_state_dict(..., assign=True)`` gives
+    # a new tensor, and a view of the old one would take the pushes while the state saves NaN.
+    def __getstate__(self) -> dict[str, Any]:
+        return {key: value for key, value in self.__dict__.items() if key != "_history"}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        super().__setstate__(state)
+        self._history = self.history.numpy()
+        self._changed()
+
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
-        # Checkpoints written before returns were stored: their episodes' returns are unknown.
-        key = prefix + "episode_returns"
-        if key not in state_dict and prefix + "history" in state_dict:
-            state_dict[key] = torch.full_like(self.episode_returns, math.nan)
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+        self._history = self.history.numpy()
+        self._changed()
 
     def get_extra_state(self) -> dict[str, Any]:
         return {

@@ -2,7 +2,7 @@
 
 A run folder is what a recipe writes to its ``logger.log_dir``: ``config.yaml`` (the resolved
 config), a CSV log (``<exp_name>/scalars/``, the default) or a wandb run (``wandb/``), and
-the diagnostics of :mod:`torchrl_least.training.metrics` (``eval_positions.csv``,
+the diagnostics of :mod:`torchrl_least.training.evaluation` and :mod:`~torchrl_least.training.snapshots` (``eval_positions.csv``,
 ``least_snapshot_<frame>.npz``). Every run folder under ``RUNS_DIR`` is found (a Hydra multirun
 sweep folder, a folder of ``logger.log_dir``s, ...), and runs are grouped by algorithm, task,
 ``least.enabled`` and any other config key whose value differs between the runs of that

@@ -36,19 +36,7 @@ from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import LossModule
 
 from torchrl_least import LEAST, LEAST_KEYS, AdaptiveGaussianNoise, LEASTValueHook
-
-# close_logger ... maybe_compile lived here before the split (the update step and the logger have
-# their own modules now); they stay importable from here for older code.
-from torchrl_least.training.loggers import close_logger, make_logger, prepare_run_dir  # noqa: F401
 from torchrl_least.training.presets import task_preset
-from torchrl_least.training.updates import (  # noqa: F401
-    Bf16Loss,
-    ForeachSoftUpdate,
-    bf16_unsupported,
-    make_adam,
-    make_fused_loss,
-    maybe_compile,
-)
 
 __all__ = [
     "ACTIVATIONS",

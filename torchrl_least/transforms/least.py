@@ -17,10 +17,10 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 
 from torchrl_least.functional import DEFAULT_OMEGA_BAND
 from torchrl_least.keys import LEAST_KEYS
-from torchrl_least.stop_rule import LEASTCounters, StopRule
+from torchrl_least.stop_rule import StopRule
 from torchrl_least.transforms.least_base import LEASTBase, _numpy
 
-__all__ = ["LEAST", "LEASTCounters"]
+__all__ = ["LEAST"]
 
 
 class LEAST(LEASTBase):

@@ -10,6 +10,7 @@ specs, ``_step`` / ``_reset``, the shadow view) is :class:`~torchrl_least.LEAST`
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from typing import Any
 
@@ -74,14 +75,27 @@ class LEASTBase(Transform):
     is_shadow_view = property(lambda self: self._source is not None,
                               doc="Whether this transform judges with another one's reflection sets (:meth:`shadow_view`).")
 
+    def clone(self) -> LEASTBase:
+        """A deep copy with its own rule, reflection sets and episodes; only the value hook is shared.
+
+        TorchRL's ``Transform.clone`` is shallow, and it is what a ``TransformedEnv`` built on
+        another ``TransformedEnv`` does to the inner transforms: the live copy and the user's
+        handle would share the rule but not the buffers it re-registers, and disagree. The live
+        copy is the one in ``env.transform``. A shadow view's clone is a new view of its source.
+        """
+        if self._source is not None:
+            return self._source.shadow_view()
+        memo = {id(self.value_hook): self.value_hook}  # the loss's live networks, never copied
+        for name in ("_container", "_parent"):
+            if self.__dict__.get(name) is not None:
+                memo[id(self.__dict__[name])] = None
+        return copy.deepcopy(self, memo)
+
     # -- checkpoint state ----------------------------------------------------------------------
     def get_extra_state(self) -> dict[str, Any]:
         return dataclasses.asdict(self.rule.counters)
 
     def set_extra_state(self, state: dict[str, Any]) -> None:
-        state = dict(state)
-        if "frames_saved" in state:  # a checkpoint from before the counter said what it is
-            state["frames_to_time_limit"] = state.pop("frames_saved")
         self.rule.counters = LEASTCounters(**state)
         self.rule.stop_rate_cache = None
         self.rule.active_latch = False
@@ -92,16 +106,13 @@ class LEASTBase(Transform):
         if traces is not None and traces.shape != self.episode_traces.shape:
             self.rule.set_episodes(torch.empty_like(traces, device="cpu"))
             self._register_episodes()
-        num_envs = self.episode_traces.shape[1]
-        defaults = {  # checkpoints from before returns and stop steps were kept
-            "episode_return_sums": torch.zeros(num_envs, dtype=torch.float64),
-            "episode_first_stop": torch.full((num_envs,), -1, dtype=torch.long),
-            "stop_step_counts": torch.zeros(self.max_episode_steps, dtype=torch.long),
-        }
-        if prefix + "episode_traces" in state_dict:
-            for name, default in defaults.items():
-                state_dict.setdefault(prefix + name, default)
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+        self._adopt_buffers()  # load_state_dict(..., assign=True) replaces the buffers' tensors
+
+    def _adopt_buffers(self) -> None:
+        """Points the rule (and its NumPy views) at this transform's buffers, as they are now."""
+        self.rule.set_episodes(self.episode_traces, self.episode_return_sums, self.episode_first_stop)
+        self.rule.early_cut_window, self.rule.stop_step_counts = self.early_cut_window, self.stop_step_counts
 
     def _register_episodes(self) -> None:
         """The rule's in-progress episodes as buffers (``episode_traces``: rows Q̂, G; returns; first stops)."""
@@ -114,8 +125,7 @@ class LEASTBase(Transform):
         if fn(torch.zeros(())).device.type != "cpu":
             return self
         super()._apply(fn, recurse)
-        self.rule.set_episodes(self.episode_traces, self.episode_return_sums, self.episode_first_stop)
-        self.rule.early_cut_window, self.rule.stop_step_counts = self.early_cut_window, self.stop_step_counts
+        self._adopt_buffers()
         return self
 
     def _write_outputs(
