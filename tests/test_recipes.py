@@ -12,6 +12,7 @@ import json
 import os
 import re
 import signal
+import shutil
 import subprocess
 import sys
 import time
@@ -207,9 +208,15 @@ def test_td3_smoke_logs_cuts_eval_checkpoints_and_resumes(tmp_path):
     assert least_state(saved[-1])["frames_seen"] == 1000
     assert final["replay_buffer"]["_storage"]["_len"] == 1000
 
-    # Resume from the run folder and extend it: LEAST continues from its saved state.
+    # Resume a copy of the run folder and extend it: LEAST continues from its saved state, in the
+    # copy (its saved config names the original folder, which stays as it was).
     before = least_state(saved[-1])
+    original, log_dir = log_dir, tmp_path / "copy"
+    shutil.copytree(original, log_dir)
+    original_files = {path: path.read_bytes() for path in original.rglob("*") if path.is_file()}
     proc = run_recipe("td3", f"resume={log_dir}", "collector.total_frames=1500", cwd=tmp_path)
+    assert {path: path.read_bytes() for path in original.rglob("*") if path.is_file()} == original_files
+    assert f"continues in {log_dir}" in proc.stdout + proc.stderr
     frames, restored = resumed_least_state(proc.stdout + proc.stderr)
     assert frames == 1000
     assert restored["least/num_cuts"] == before["num_cuts"]

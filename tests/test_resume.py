@@ -129,3 +129,15 @@ def test_config_differences_sorts_keys_into_their_groups():
     }
     assert config_differences(saved, requested, keys=["only_new"])["defining"] == {"only_new": ("<absent>", 1)}
     assert flatten_config({"a": {"b": [1]}}) == {"a.b": [1]}
+
+
+def test_an_explicit_resume_writes_into_the_folder_it_was_given(run_dir, tmp_path):
+    """A copied run folder resumes into the copy; another logger.log_dir beside it is refused, naming both."""
+    import shutil
+
+    copy = tmp_path / "copied_run"
+    shutil.copytree(run_dir, copy)
+    for given in (copy, copy / "checkpoints", sorted((copy / "checkpoints").glob("ckpt_*.pt"))[-1]):
+        assert Path(resolve("sac", f"resume={given}").logger.log_dir) == copy.absolute()
+    with pytest.raises(ValueError, match=f"found in {copy}.*logger.log_dir={tmp_path / 'elsewhere'}"):
+        resolve("sac", f"resume={copy}", f"logger.log_dir={tmp_path / 'elsewhere'}")

@@ -36,7 +36,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_least.training.checkpoint import find_checkpoint, load_checkpoint
+from torchrl_least.training.checkpoint import CHECKPOINT_DIR, find_checkpoint, load_checkpoint
 
 __all__ = [
     "BUDGET_KEY",
@@ -167,7 +167,7 @@ def resolve_resume(
     saved_cfg = OmegaConf.create(saved["config"])
     migrate(saved_cfg)
     frames = int(saved["counters"]["frames"])
-    folder = run_dir or str(Path(checkpoint).parent)
+    folder = run_dir
     if mode == "auto":
         probe = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
         probe.resume = None
@@ -203,18 +203,38 @@ def resolve_resume(
         keys |= set(differences["free"]) | set(differences["warned"]) | set(differences["budget"])
     for key in sorted(keys):
         OmegaConf.update(resumed, key, OmegaConf.select(requested, key), force_add=True)
-    if run_dir is not None:
-        resumed.logger.log_dir = run_dir  # the folder it was found in (a saved relative path may point elsewhere)
+    # The folder the checkpoint was found in, never the one it was written for: a copied run
+    # folder resumes into the copy (a saved path, absolute or relative, may point elsewhere).
+    if "logger.log_dir" in explicit and os.path.abspath(os.path.expanduser(str(requested.logger.log_dir))) != run_dir:
+        raise ValueError(
+            f"resume={mode}: the checkpoint was found in {run_dir}, but logger.log_dir={requested.logger.log_dir} asks "
+            "for another folder; a resumed run writes into the folder its checkpoint is in (copy the folder "
+            "there first, or drop logger.log_dir). Nothing was changed on disk."
+        )
+    saved_dir = saved_cfg.logger.get("log_dir")
+    if saved_dir is not None and os.path.abspath(os.path.expanduser(saved_dir)) != run_dir:
+        log.info("resume: the checkpoint was written by a run in %s; this run continues in %s, where it was found",
+                 os.path.abspath(os.path.expanduser(saved_dir)), run_dir)
+    resumed.logger.log_dir = run_dir
     resumed.resume = str(checkpoint)
     _log_differences(differences, old_total, new_total)
     log.info("resume=%s: %s holds a checkpoint at %d frames; continuing that run", mode, folder, frames)
     return resumed, frames
 
 
-def _checkpoint_of(cfg: DictConfig, mode: str) -> tuple[Path, str | None] | None:
-    """``(checkpoint, run folder for auto)`` that ``resume=mode`` points at; ``None``: a fresh run."""
+def _checkpoint_of(cfg: DictConfig, mode: str) -> tuple[Path, str] | None:
+    """``(checkpoint, its run folder)`` that ``resume=mode`` points at; ``None``: a fresh run.
+
+    The run folder is read from the path given (``<run>``, ``<run>/checkpoints`` or a file in
+    it), not from the resolved checkpoint: ``checkpoints/`` may be a link to other storage.
+    """
     if mode != "auto":
-        return find_checkpoint(mode), None
+        given = Path(mode).expanduser()
+        checkpoint = find_checkpoint(given)
+        folder = given.parent if given.is_file() else given
+        if folder.name == CHECKPOINT_DIR:
+            folder = folder.parent
+        return checkpoint, os.path.abspath(folder)
     from torchrl_least.training.config import _hydra_output_dir
 
     run_dir = cfg.logger.get("log_dir") or _hydra_output_dir()
