@@ -11,8 +11,8 @@ import csv
 import json
 import os
 import re
-import signal
 import shutil
+import signal
 import subprocess
 import sys
 import time
