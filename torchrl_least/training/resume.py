@@ -203,8 +203,21 @@ def resolve_resume(
         keys |= set(differences["free"]) | set(differences["warned"]) | set(differences["budget"])
     for key in sorted(keys):
         OmegaConf.update(resumed, key, OmegaConf.select(requested, key), force_add=True)
-    # The folder the checkpoint was found in, never the one it was written for: a copied run
-    # folder resumes into the copy (a saved path, absolute or relative, may point elsewhere).
+    _check_run_folder(mode, run_dir, saved_cfg, requested, explicit)
+    resumed.logger.log_dir = run_dir
+    resumed.resume = str(checkpoint)
+    _log_differences(differences, old_total, new_total)
+    log.info("resume=%s: %s holds a checkpoint at %d frames; continuing that run", mode, folder, frames)
+    return resumed, frames
+
+
+def _check_run_folder(mode: str, run_dir: str, saved_cfg: DictConfig, requested: DictConfig, explicit: set[str]) -> None:
+    """A resumed run writes into ``run_dir``, the folder its checkpoint was found in.
+
+    Never the folder the checkpoint's config names: a copied run folder resumes into the copy (a
+    saved path, absolute or relative, may point elsewhere). An explicit ``logger.log_dir``
+    elsewhere is refused, naming both.
+    """
     if "logger.log_dir" in explicit and os.path.abspath(os.path.expanduser(str(requested.logger.log_dir))) != run_dir:
         raise ValueError(
             f"resume={mode}: the checkpoint was found in {run_dir}, but logger.log_dir={requested.logger.log_dir} asks "
@@ -215,11 +228,6 @@ def resolve_resume(
     if saved_dir is not None and os.path.abspath(os.path.expanduser(saved_dir)) != run_dir:
         log.info("resume: the checkpoint was written by a run in %s; this run continues in %s, where it was found",
                  os.path.abspath(os.path.expanduser(saved_dir)), run_dir)
-    resumed.logger.log_dir = run_dir
-    resumed.resume = str(checkpoint)
-    _log_differences(differences, old_total, new_total)
-    log.info("resume=%s: %s holds a checkpoint at %d frames; continuing that run", mode, folder, frames)
-    return resumed, frames
 
 
 def _checkpoint_of(cfg: DictConfig, mode: str) -> tuple[Path, str] | None:
