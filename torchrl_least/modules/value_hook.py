@@ -126,8 +126,7 @@ class LEASTValueHook(TensorDictModuleBase):
         # exploration_type, swapping in actor_params unless they are its own.
         if actor_params is None:
             actor_params = TensorDict.from_module(actor)  # views of the live parameters
-        fused_actor = fused_actor_forward(actor) if exploration_type is ExplorationType.DETERMINISTIC else None
-        self._fused_actor = fused_actor
+        self._fused_actor = fused_actor_forward(actor) if exploration_type is ExplorationType.DETERMINISTIC else None
         if self._fused_actor is None and _same_tensors(actor_params, actor):
             actor_params = None
         self.__dict__["_actor_params"] = actor_params
