@@ -13,7 +13,7 @@ is 500k actions and 250k updates.
 
 from __future__ import annotations
 
-import logging
+from pathlib import Path
 
 import hydra
 import torch
@@ -39,10 +39,11 @@ from torchrl_least.training import (
     BatchMetrics,
     LeastRunFiles,
     LossMeter,
-    RunFinished,
     Throughput,
     TrainingEpisodeLog,
     begin_run,
+    check_override_keys,
+    configure_run,
     critic_fau,
     finish_run,
     log_metrics,
@@ -55,10 +56,8 @@ from torchrl_least.training import (
 
 @hydra.main(version_base=None, config_path="config", config_name="drq")
 def main(cfg: DictConfig) -> None:
-    try:
-        cfg = resolve_drq_config(cfg)  # presets, resume and every check, before anything is built
-    except RunFinished as finished:  # resume=auto on a finished run (a sweep started again): nothing to do
-        logging.getLogger(__name__).info("%s", finished)
+    cfg = configure_run(cfg, ALGORITHM, resolve_drq_config)  # presets, resume and every check; a bad value exits
+    if cfg is None:  # resume=auto on a finished run (a sweep started again): nothing to do
         return
     setup_rendering(cfg.env.gl_backend)  # MUJOCO_GL, before dm_control is imported; fails clearly without GL
     device = torch.device(cfg.device)
@@ -159,4 +158,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    check_override_keys(str(Path(__file__).parent / "config"), "drq")  # a misspelt key: one line naming the key meant
     main()

@@ -15,7 +15,7 @@ cutting early. Without LEAST no β reaches the policy and the noise is exactly z
 
 from __future__ import annotations
 
-import logging
+from pathlib import Path
 
 import hydra
 import torch
@@ -32,11 +32,12 @@ from torchrl_least.training import (
     ForeachSoftUpdate,
     LeastRunFiles,
     LossMeter,
-    RunFinished,
     RuntimeState,
     Throughput,
     TrainingEpisodeLog,
     begin_run,
+    check_override_keys,
+    configure_run,
     critic_fau,
     evaluate,
     finish_run,
@@ -54,7 +55,6 @@ from torchrl_least.training import (
     make_tanh_normal_actor,
     maybe_compile,
     next_multiple,
-    resolve_config,
     seed_everything,
     set_num_threads,
     start_run,
@@ -101,10 +101,8 @@ def make_update(loss, optimizer, target_updater: SoftUpdate):
 
 @hydra.main(version_base=None, config_path="config", config_name="sac")
 def main(cfg: DictConfig) -> None:
-    try:
-        cfg = resolve_config(cfg, ALGORITHM)  # presets, resume and every check, before anything is built
-    except RunFinished as finished:  # resume=auto on a finished run (a sweep started again): nothing to do
-        logging.getLogger(__name__).info("%s", finished)
+    cfg = configure_run(cfg, ALGORITHM)  # presets, resume and every check; a bad value exits with its message
+    if cfg is None:  # resume=auto on a finished run (a sweep started again): nothing to do
         return
     device = torch.device(cfg.device)
     set_num_threads(cfg.num_threads)
@@ -216,4 +214,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    check_override_keys(str(Path(__file__).parent / "config"), "sac")  # a misspelt key: one line naming the key meant
     main()

@@ -9,7 +9,7 @@ is marked ``# LEAST:``.
 
 from __future__ import annotations
 
-import logging
+from pathlib import Path
 
 import hydra
 import torch
@@ -28,11 +28,12 @@ from torchrl_least.training import (
     ForeachSoftUpdate,
     LeastRunFiles,
     LossMeter,
-    RunFinished,
     RuntimeState,
     Throughput,
     TrainingEpisodeLog,
     begin_run,
+    check_override_keys,
+    configure_run,
     critic_fau,
     evaluate,
     finish_run,
@@ -49,7 +50,6 @@ from torchrl_least.training import (
     make_replay_snapshot,
     maybe_compile,
     next_multiple,
-    resolve_config,
     seed_everything,
     set_num_threads,
     start_run,
@@ -118,10 +118,8 @@ def make_update(loss, optimizer_critic, optimizer_actor, target_updater: SoftUpd
 
 @hydra.main(version_base=None, config_path="config", config_name="td3")
 def main(cfg: DictConfig) -> None:
-    try:
-        cfg = resolve_config(cfg, ALGORITHM)  # presets, resume and every check, before anything is built
-    except RunFinished as finished:  # resume=auto on a finished run (a sweep started again): nothing to do
-        logging.getLogger(__name__).info("%s", finished)
+    cfg = configure_run(cfg, ALGORITHM)  # presets, resume and every check; a bad value exits with its message
+    if cfg is None:  # resume=auto on a finished run (a sweep started again): nothing to do
         return
     device = torch.device(cfg.device)
     set_num_threads(cfg.num_threads)
@@ -229,4 +227,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    check_override_keys(str(Path(__file__).parent / "config"), "td3")  # a misspelt key: one line naming the key meant
     main()

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import math
+import re
+import shlex
+from pathlib import Path
 
 import torch
 from tensordict import TensorDictBase
@@ -101,3 +104,14 @@ class ScriptedValues(Transform):
             q=Unbounded(shape=shape), td_error=Unbounded(shape=shape), shape=observation_spec.shape
         )
         return observation_spec
+
+
+def readme_smoke_overrides() -> list[str]:
+    """The overrides of the README's smoke command (its ``readme-smoke`` block), ``logger.log_dir`` left out."""
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = re.search(r"<!-- readme-smoke[^>]*-->\s*```bash\n(.*?)```", text, re.S)
+    assert block, "the README lost its smoke command"
+    words = shlex.split(block.group(1).replace("\\\n", " "))
+    assert words[:2] == ["python", "recipes/td3_least.py"], words[:2]
+    return [word for word in words[2:] if not word.startswith("logger.log_dir=")]
+

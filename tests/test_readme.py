@@ -26,7 +26,10 @@ def test_readme_snippet_runs(capsys):
     exec(compile(shadow.group(1), "README.md", "exec"), namespace)  # noqa: S102 - our own README
     from torchrl_least import LEAST
 
-    assert isinstance(namespace["watch"], LEAST) and namespace["watch"].shadow
+    watching = namespace["watched"].transform[-1]
+    assert isinstance(watching, LEAST) and watching.shadow
+    watched = namespace["watched_rollout"]
+    assert watched["next", "least", "would_stop"].shape == (5, 1) and not watched["next", "least", "stopped"].any()
     assert namespace["view"].reflection_set is namespace["least"].reflection_set
     would_stop = namespace["would_stop"]
     assert would_stop.shape == (5, 1) and not would_stop.any()  # LEAST is not active yet (start 250,000)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import os
 import re
 import shutil
@@ -22,6 +23,8 @@ import hydra
 import numpy as np
 import pytest
 import torch
+from factories import readme_smoke_overrides
+from hydra.core.global_hydra import GlobalHydra
 
 from torchrl_least.training import (
     STOP_STEPS_FILE,
@@ -170,10 +173,15 @@ def assert_run_is_consistent(log_dir: Path, total: int = 1000, max_steps: int = 
 def test_td3_smoke_logs_cuts_eval_checkpoints_and_resumes(tmp_path):
     """On Hopper, which terminates (falls), so that "never cut and terminated" can fail."""
     log_dir = tmp_path / "run"
-    # a narrow band near the median: cuts at many steps, and falls have the lowest Q̂ of all
-    run_recipe("td3", *SMOKE, "env.name=Hopper-v5", "least.omega_band=[0.9,0.95]", "checkpoint.keep=2",
-               "logger.backend=csv",
-               f"logger.log_dir={log_dir}", cwd=tmp_path)
+    # The README's smoke command: SMOKE on Hopper with a narrow band near the median, so that it cuts
+    # at many steps, and falls have the lowest Q̂ of all.
+    readme = readme_smoke_overrides()
+    assert sorted(readme) == sorted([*SMOKE, "env.name=Hopper-v5", "least.omega_band=[0.9,0.95]", "num_threads=1"])
+    proc = run_recipe("td3", *readme, "checkpoint.keep=2", "logger.backend=csv", f"logger.log_dir={log_dir}",
+                      cwd=tmp_path)
+    last = proc.stdout.strip().splitlines()[-2:]  # the run's end: its folder and the report command
+    assert last[0].endswith(f"run folder: {log_dir}"), last
+    assert last[1] == f"report: python -m torchrl_least.report {log_dir} --out {log_dir / 'report'}", last
     episodes = read_train_episodes(log_dir)
     active_from = next(step for step, value in scalars(log_dir, "least/active") if value == 1.0)
     falls_once_active = episodes["terminated"] & (episodes["frames"] > active_from)
@@ -589,6 +597,39 @@ def test_eval_env_is_built_without_least():
 
 
 # -- checkpoints --------------------------------------------------------------------------------
+def test_a_checkpoint_holds_only_the_stored_rows_of_the_replay_buffer(tmp_path):
+    """Its size grows with the frames, not with the capacity, and the restored buffer is the same buffer."""
+    from tensordict import TensorDict
+    from torchrl.data import LazyTensorStorage, ReplayBuffer
+
+    from torchrl_least.training.checkpoint import full_capacity, stored_part
+
+    def buffer(rows: int) -> ReplayBuffer:
+        made = ReplayBuffer(storage=LazyTensorStorage(100_000), batch_size=8)
+        if rows:
+            made.extend(TensorDict({"observation": torch.arange(rows * 3.0).reshape(rows, 3),
+                                    "next": {"reward": torch.arange(rows * 1.0).reshape(rows, 1)}}, [rows]))
+        return made
+
+    original = buffer(20)
+    sizes = {}
+    for name, state in (("full", original.state_dict()), ("stored", stored_part(original.state_dict()))):
+        torch.save(state, tmp_path / f"{name}.pt")
+        sizes[name] = (tmp_path / f"{name}.pt").stat().st_size
+    assert sizes["stored"] < sizes["full"] / 100  # 20 of 100,000 rows
+    restored = buffer(0)
+    restored.load_state_dict(full_capacity(torch.load(tmp_path / "stored.pt", weights_only=False), 100_000))
+    assert len(restored) == 20 and restored.storage._storage.batch_size == original.storage._storage.batch_size
+    torch.manual_seed(3)
+    expected = original.sample()
+    torch.manual_seed(3)
+    assert (restored.sample() == expected).all()
+    more = TensorDict({"observation": torch.ones(5, 3), "next": {"reward": torch.ones(5, 1)}}, [5])
+    original.extend(more)
+    restored.extend(more)
+    assert len(restored) == 25 and (restored.storage[:25] == original.storage[:25]).all()
+
+
 def test_checkpoint_write_is_atomic_and_latest_is_found(tmp_path):
     folder = tmp_path / "checkpoints"
     for frames in (500, 1500, 1000):
@@ -747,13 +788,17 @@ def _folder_digest(folder: Path) -> dict[str, bytes]:
 
 @pytest.mark.slow
 def test_rerunning_into_a_run_folder_never_continues_another_run(tmp_path):
-    """The issue's table, as a new user meets it: SAC on Hopper-v5, commands run again into one folder."""
+    """The issue's table, as a new user meets it: SAC on Hopper-v5, commands run again into one folder.
+
+    The run folder is Hydra's own (``logger.log_dir`` left ``null``), as on the defaults: Hydra
+    writes nothing there, so a refused command leaves every file as it was.
+    """
     log_dir = tmp_path / "run"
     base = [*[o for o in SMOKE if not o.startswith("collector.total_frames")], "collector.total_frames=600",
-            "env.name=Hopper-v5", "logger.backend=csv", f"logger.log_dir={log_dir}",
-            f"hydra.run.dir={tmp_path / 'hydra'}"]  # Hydra's own .hydra/ copy goes elsewhere
+            "env.name=Hopper-v5", "logger.backend=csv", f"hydra.run.dir={log_dir}"]
     run_recipe("sac", *base, cwd=tmp_path)
     finished = _folder_digest(log_dir)
+    assert not (log_dir / ".hydra").exists() and "run.log" in finished
     # the default keeps the latest checkpoint only, with the replay buffer in it (an exact resume)
     assert [p.name for p in checkpoints(log_dir)] == ["ckpt_0000000600.pt"]
     assert load_checkpoint(checkpoints(log_dir)[-1])["replay_buffer"] is not None
@@ -781,21 +826,32 @@ def test_rerunning_into_a_run_folder_never_continues_another_run(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("resume", ["auto", "null"])
-def test_a_start_that_crashes_while_building_leaves_the_folder_as_it_was(tmp_path, monkeypatch, resume):
+def test_a_start_that_crashes_while_building_leaves_the_folder_as_it_was(tmp_path, monkeypatch, capfd, resume):
     """A resume (auto) or a fresh start over an old run (null) that fails before training changes no file."""
     log_dir = tmp_path / "run"
     overrides = [*[o for o in SMOKE if not o.startswith("collector.total_frames")], "collector.total_frames=600",
-                 "env.name=Hopper-v5", "logger.backend=csv", f"logger.log_dir={log_dir}"]
-    run_recipe("sac", *overrides, cwd=tmp_path)
+                 "env.name=Hopper-v5", "logger.backend=csv"]
+    run_recipe("sac", *overrides, f"hydra.run.dir={log_dir}", cwd=tmp_path)
     before = _folder_digest(log_dir)
     monkeypatch.syspath_prepend(str(RECIPES))
     import sac_least
 
+    built = []
+
     def broken_collector(*_args, **_kwargs):
+        built.append(True)
         raise RuntimeError("the collector could not be built")
 
     monkeypatch.setattr(sac_least, "make_collector", broken_collector)
-    cfg = compose("sac", *overrides, "collector.total_frames=800", f"resume={resume}")
-    with pytest.raises(RuntimeError, match="could not be built"):
-        sac_least.main.__wrapped__(cfg)
+    # Through Hydra, as from the command line: its job folder is the run folder here.
+    monkeypatch.setattr(sys, "argv", ["sac_least.py", f"--config-path={CONFIG_DIR}", *overrides, "collector.total_frames=800", f"resume={resume}",
+                                      f"hydra.run.dir={log_dir}"])
+    try:
+        with pytest.raises(SystemExit) as exited:  # Hydra reports the error (its traceback kept) and exits
+            sac_least.main()
+    finally:
+        GlobalHydra.instance().clear()
+        logging.getLogger().handlers.clear()  # Hydra's console handler
+    assert built, f"the start must get as far as building the collector (exit: {exited.value.code!r}):\n" + \
+        capfd.readouterr().err[-3000:]
     assert _folder_digest(log_dir) == before

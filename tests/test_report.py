@@ -533,3 +533,24 @@ def test_the_cut_share_counts_the_episodes_after_the_start():
     assert run_pairs.cuts_text(episodes, 100) == "1 of 3 (33.3 %)"
     assert np.isnan(run_pairs.cut_share(episodes, 250))
     assert run_pairs.cuts_text(episodes, 250) == "0 of 0 (—)"
+
+
+def test_scores_of_runs_shorter_than_the_references_are_not_normalized_by_them(caplog):
+    """HalfCheetah with 100-step episodes: D4RL's 1,000-step references would read its returns as near 0."""
+    from torchrl_least.report.runs import Group, Run
+    from torchrl_least.report.scores import _normalized_finals
+
+    def group(label, steps, returns):
+        runs = [Run(Path(f"{label}{seed}"), {"env.name": "HalfCheetah-v5", "env.max_episode_steps": steps}, "td3",
+                    {"eval/episode_return": np.array([[1000.0, value]])}, "csv") for seed, value in enumerate(returns)]
+        return Group(label, "td3", "HalfCheetah-v5", label.endswith("LEAST"), (), runs)
+
+    with caplog.at_level("WARNING", logger="torchrl_least.report"):
+        finals, how = _normalized_finals([group("TD3", 100, [50.0, 100.0]), group("TD3+LEAST", 100, [25.0])])
+    assert finals["TD3"]["HalfCheetah-v5"].tolist() == [0.5, 1.0] and finals["TD3+LEAST"]["HalfCheetah-v5"].tolist() == [0.25]
+    assert "NOT D4RL's normalized score" in how["HalfCheetah-v5"] and "100-step episodes" in how["HalfCheetah-v5"]
+    assert "not normalized by D4RL's references" in caplog.text
+    finals, how = _normalized_finals([group("TD3", 1000, [12135.0])])  # the reference length: D4RL's scale
+    assert finals["TD3"]["HalfCheetah-v5"].tolist() == pytest.approx([1.0]) and "D4RL" in how["HalfCheetah-v5"]
+    finals, how = _normalized_finals([group("TD3", 100, [-5.0])])  # nothing positive to scale by: raw, marked
+    assert finals["TD3"]["HalfCheetah-v5"].tolist() == [-5.0] and how["HalfCheetah-v5"].startswith("raw returns, NOT")

@@ -6,7 +6,11 @@
 # preset (torchrl_least/training/presets.py).
 defaults:
   - least: default               # the shared LEAST settings, config/least/default.yaml
+  - override hydra/job_logging: console   # Hydra writes nothing in the run folder (config/hydra/job_logging)
   - _self_
+
+hydra:
+  output_subdir: null            # no .hydra/ copy: the run folder's config.yaml is the config the run used
 
 seed: 0                          # seeds torch, numpy, random and the envs
 device: cpu                      # networks, losses and sampled batches (cpu, cuda, cuda:1, ...); envs step on the CPU
@@ -71,7 +75,7 @@ logger:
   project_name: torchrl_least    # wandb project
   group_name: null               # wandb group
   exp_name: null                 # null: <algo>_<env>_<least|vanilla>_seed<seed>
-  log_dir: null                  # run folder (logs, checkpoints); null: Hydra's run directory
+  log_dir: null                  # run folder (logs, checkpoints); null: Hydra's job folder (outputs/<date>/<time>)
   log_every: 10                  # batches between two training-metric logs
   eval_every: 25_000             # frames between two evaluations; 0: none
   eval_episodes: 5               # deterministic full episodes per evaluation

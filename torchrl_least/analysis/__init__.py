@@ -23,6 +23,7 @@ from torchrl_least.analysis.plots import (
 )
 from torchrl_least.analysis.statistics import (
     QUADRANTS,
+    REFERENCE_EPISODE_STEPS,
     REFERENCE_SCORES,
     IQMEstimate,
     ProbabilityEstimate,
@@ -45,6 +46,7 @@ from torchrl_least.functional import CLIP_MODES
 __all__ = [
     "CLIP_MODES",
     "QUADRANTS",
+    "REFERENCE_EPISODE_STEPS",
     "REFERENCE_SCORES",
     "IQMEstimate",
     "ProbabilityEstimate",

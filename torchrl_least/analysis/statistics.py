@@ -14,6 +14,7 @@ import numpy as np
 __all__ = [
     "aligned_curves",
     "QUADRANTS",
+    "REFERENCE_EPISODE_STEPS",
     "REFERENCE_SCORES",
     "IQMEstimate",
     "ProbabilityEstimate",
@@ -37,6 +38,10 @@ REFERENCE_SCORES: Mapping[str, tuple[float, float]] = {
 envs), the usual normalization ``(R - random) / (expert - random)`` of offline and online RL.
 The paper does not say how it normalized; tasks without a reference are handled by
 :func:`normalize_scores`."""
+
+
+REFERENCE_EPISODE_STEPS = 1000
+"""The episode length :data:`REFERENCE_SCORES` were measured with: runs of another length are not normalized by them."""
 
 
 QUADRANTS = ("low Q̂ / low TD error", "low Q̂ / high TD error", "high Q̂ / low TD error", "high Q̂ / high TD error")

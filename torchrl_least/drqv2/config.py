@@ -10,19 +10,18 @@ then every value is checked, and a ``ValueError`` names the first bad key.
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Sequence
 
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_least.drqv2.presets import LEAST_DMC, dmc_task
 from torchrl_least.training.config import (  # the same resolution and checks, so errors read alike in every recipe
-    _hydra_output_dir,
     command_line_overrides,
     migrate_least_config,
     overridden_keys,
 )
 from torchrl_least.training.resume import resolve_run
+from torchrl_least.training.run_folder import experiment_name, run_folder
 from torchrl_least.training.validation import (
     _choice,
     _device,
@@ -83,14 +82,10 @@ def _fill_task_defaults(cfg: DictConfig) -> None:
         least.omega_scale = LEAST_DMC["omega_scale"]
     if least.early_step is None and isinstance(cfg.env.max_episode_steps, int):
         least.early_step = max(1, int(round(LEAST_DMC["early_step_fraction"] * cfg.env.max_episode_steps)))
-    if cfg.logger.exp_name is None:
-        mode = "least" if least.enabled else "vanilla"
-        cfg.logger.exp_name = f"{ALGORITHM}_{cfg.env.name}_{mode}_seed{cfg.seed}"
+    cfg.logger.exp_name = experiment_name(cfg, ALGORITHM)
     if "snapshot_frames" not in cfg.logger:  # a config saved before the key existed (resume)
         cfg.logger.snapshot_frames = []
-    if cfg.logger.log_dir is None:
-        cfg.logger.log_dir = _hydra_output_dir() or os.path.join("outputs", cfg.logger.exp_name)
-    cfg.logger.log_dir = os.path.abspath(os.path.expanduser(cfg.logger.log_dir))
+    cfg.logger.log_dir = run_folder(cfg, ALGORITHM)
 
 
 # -- checks: the shared validators of torchrl_least.training.config -----------------------------

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from torchrl_least.analysis import read_run_scalars
-from torchrl_least.training.run import RESUMES_FILE
+from torchrl_least.training.run_folder import REPLACED_DIR, RESUMES_FILE
 
 __all__ = [
     "ALGORITHM_LABELS",
@@ -144,8 +144,8 @@ def find_runs(root: str | Path) -> tuple[list[Run], list[tuple[Path, str]]]:
     runs, skipped = [], []
     for path in sorted(root.rglob(CONFIG_FILE)):
         parts = path.relative_to(root).parts
-        if ".hydra" in parts or "wandb" in parts:  # Hydra's unresolved copy; wandb's own files
-            continue
+        if ".hydra" in parts or "wandb" in parts or REPLACED_DIR in parts[:-1]:
+            continue  # Hydra's unresolved copy; wandb's own files; an earlier run a fresh start set aside
         folder = path.parent
         try:
             config = migrate_config(flatten(OmegaConf.to_container(OmegaConf.load(path))))

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from torchrl_least.analysis import (
+    REFERENCE_EPISODE_STEPS,
+    REFERENCE_SCORES,
     IQMEstimate,
     get_pyplot,
     group_curve,
@@ -19,6 +22,8 @@ from torchrl_least.analysis import (
 )
 from torchrl_least.report.runs import Group, by_task, final_score, score_metric, vanilla_of
 from torchrl_least.report.tables import _fmt, _frames, _mean_std, table
+
+log = logging.getLogger("torchrl_least.report")
 
 __all__ = [
     "fau_section",
@@ -111,15 +116,28 @@ def _normalized_finals(groups: Sequence[Group]) -> tuple[dict[str, dict[str, np.
         if not raw:
             continue
         _, method = normalize_scores(task, [0.0])
-        reference = None
-        if method == "raw":  # no published reference: the best final score of the task's runs is 1
-            best = max(float(values.max()) for values in raw.values())
-            reference = (0.0, best) if best > 0 else None
+        lengths = sorted({int(run.config.get("env.max_episode_steps") or REFERENCE_EPISODE_STEPS)
+                          for group in task_groups for run in group.runs})
+        # D4RL's references are returns of 1,000-step episodes: a shorter run's would read as a low score.
+        off_reference = task in REFERENCE_SCORES and lengths != [REFERENCE_EPISODE_STEPS]
+        best = max(float(values.max()) for values in raw.values())
+        relative = (method == "raw" or off_reference) and best > 0  # the best final return of the task's runs is 1
         for label, values in raw.items():
-            normalized, how[task] = normalize_scores(task, values, reference)
+            if relative:
+                normalized = values / best
+            elif off_reference:
+                normalized = values
+            else:
+                normalized, how[task] = normalize_scores(task, values)
             finals.setdefault(label, {})[task] = normalized
-        if reference is not None:
-            how[task] = f"R / {reference[1]:g}, the best final return of the task's runs (no published reference)"
+        if off_reference:
+            why = (f"its runs have {'/'.join(map(str, lengths))}-step episodes, D4RL's references "
+                   f"{REFERENCE_EPISODE_STEPS}-step ones")
+            how[task] = (f"R / {best:g}, the best final return of the task's runs: NOT D4RL's normalized score "
+                         f"({why})" if relative else f"raw returns, NOT normalized ({why})")
+            log.warning("report: %s is not normalized by D4RL's references: %s", task, why)
+        elif relative:
+            how[task] = f"R / {best:g}, the best final return of the task's runs (no published reference)"
     return finals, how
 
 

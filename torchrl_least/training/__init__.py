@@ -43,6 +43,7 @@ from torchrl_least.training.checkpoint import (
 from torchrl_least.training.config import (
     ResumeMismatch,
     RunFinished,
+    check_override_keys,
     resolve_config,
     task_name,
     validate_config,
@@ -66,7 +67,7 @@ from torchrl_least.training.presets import (
     EnvPreset,
     env_preset,
 )
-from torchrl_least.training.run import RESUMES_FILE, begin_run, finish_run, start_run
+from torchrl_least.training.run import RESUMES_FILE, begin_run, configure_run, finish_run, start_run
 from torchrl_least.training.snapshots import ReplaySnapshot, make_replay_snapshot, snapshot_path
 from torchrl_least.training.updates import (
     Bf16Loss,
@@ -144,6 +145,8 @@ __all__ = [
     "set_num_threads",
     "start_run",
     "begin_run",
+    "check_override_keys",
+    "configure_run",
     "RESUMES_FILE",
     "truncate_csv_scalars",
     "validate_config",

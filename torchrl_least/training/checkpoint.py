@@ -25,12 +25,15 @@ __all__ = [
     "CHECKPOINT_DIR",
     "Checkpointer",
     "Counters",
+    "checkpoint_frames",
     "find_checkpoint",
+    "full_capacity",
     "get_rng_state",
     "load_checkpoint",
     "logger_state",
     "save_checkpoint",
     "set_rng_state",
+    "stored_part",
     "truncate_csv_scalars",
 ]
 
@@ -53,6 +56,12 @@ class Counters:
     frames: int = 0
     updates: int = 0
     batches: int = 0
+
+
+def checkpoint_frames(path: str | os.PathLike) -> int | None:
+    """The frames of a checkpoint file's name (``ckpt_<frames>.pt``); ``None`` for any other name."""
+    match = _NAME.match(Path(path).name)
+    return int(match.group(1)) if match else None
 
 
 def get_rng_state() -> dict[str, Any]:
@@ -115,22 +124,69 @@ def find_checkpoint(path: str | os.PathLike) -> Path:
     raise ValueError(f"resume: no checkpoint (ckpt_<frames>.pt) in {str(path)!r} or its {CHECKPOINT_DIR}/ folder")
 
 
-def truncate_csv_scalars(folder: str | os.PathLike, max_step: int) -> None:
-    """Drops the rows logged after ``max_step`` from every ``<metric>.csv`` under ``folder``.
+def truncate_csv_scalars(folder: str | os.PathLike, max_step: int) -> int:
+    """Drops the rows logged after ``max_step`` from every ``<metric>.csv`` under ``folder``; returns how many.
 
     A run killed after its last checkpoint logged frames that the resumed run collects again;
     without this, those steps would appear twice in the CSV files.
     """
     folder = Path(folder)
     if not folder.is_dir():
-        return
+        return 0
+    dropped = 0
     for csv_file in folder.rglob("*.csv"):
         lines = csv_file.read_text().splitlines()
         kept = [line for line in lines if line and int(float(line.split(",", 1)[0])) <= max_step]
         if len(kept) != len(lines):
+            dropped += len(lines) - len(kept)
             tmp = csv_file.with_name(f".{csv_file.name}.tmp")
             tmp.write_text("".join(line + "\n" for line in kept))
             os.replace(tmp, csv_file)
+    return dropped
+
+
+def _map_rows(tensors: Any, fn) -> Any:
+    if isinstance(tensors, torch.Tensor):
+        return fn(tensors)
+    mapped = copy.copy(tensors)  # a shallow copy keeps a TensorDict state dict's _metadata (its batch size)
+    for key, value in tensors.items():
+        mapped[key] = _map_rows(value, fn)
+    return mapped
+
+
+def stored_part(buffer_state: dict[str, Any]) -> dict[str, Any]:
+    """A replay buffer's ``state_dict`` with only its stored rows: a checkpoint grows with frames, not with capacity.
+
+    A ``LazyTensorStorage`` preallocates its whole capacity (1e6 transitions by default) at the
+    first write; its ``state_dict`` holds all of it. The rows past ``_len`` were never written, so
+    only the first ``_len`` are kept (copied: ``torch.save`` of a view would write the whole
+    storage); :func:`full_capacity` gives the rest back on load. Another layout is returned as it is.
+    """
+    storage = buffer_state.get("_storage")
+    if not isinstance(storage, dict) or not isinstance(storage.get("_storage"), dict) or "_len" not in storage:
+        return buffer_state
+    stored = int(storage["_len"])
+
+    def rows(tensor: torch.Tensor) -> torch.Tensor:
+        return tensor if tensor.shape[0] <= stored else tensor[:stored].clone()
+
+    return {**buffer_state, "_storage": {**storage, "_storage": _map_rows(storage["_storage"], rows)}}
+
+
+def full_capacity(buffer_state: dict[str, Any], capacity: int) -> dict[str, Any]:
+    """The inverse of :func:`stored_part`: each storage tensor back to ``capacity`` rows (zeros past the stored ones)."""
+    storage = buffer_state.get("_storage")
+    if not isinstance(storage, dict) or not isinstance(storage.get("_storage"), dict):
+        return buffer_state
+
+    def rows(tensor: torch.Tensor) -> torch.Tensor:
+        if tensor.shape[0] >= capacity:
+            return tensor
+        full = torch.zeros((capacity, *tensor.shape[1:]), dtype=tensor.dtype, device=tensor.device)
+        full[: tensor.shape[0]] = tensor
+        return full
+
+    return {**buffer_state, "_storage": {**storage, "_storage": _map_rows(storage["_storage"], rows)}}
 
 
 def _tensors_to(obj: Any, device: torch.device) -> Any:
@@ -208,7 +264,8 @@ class Checkpointer:
             "counters": asdict(counters),
             "state_dicts": {name: part.state_dict() for name, part in parts.items() if part is not None},
             "rng": get_rng_state(),
-            "replay_buffer": replay_buffer.state_dict() if self.save_buffer and replay_buffer is not None else None,
+            "replay_buffer": (stored_part(replay_buffer.state_dict())
+                              if self.save_buffer and replay_buffer is not None else None),
             "extra": {"logger": logger_state(self.logger)},
             "runtime": self.runtime.state_dict() if self.runtime is not None else None,
         }
@@ -251,6 +308,7 @@ class Checkpointer:
             buffer_state = dict(state["replay_buffer"])
             # An empty LazyTensorStorage adopts the loaded tensors as they are (here: on the CPU).
             device = getattr(replay_buffer.storage, "device", None)
+            buffer_state = full_capacity(buffer_state, replay_buffer.storage.max_size)
             if device is not None:
                 buffer_state["_storage"] = _tensors_to(buffer_state["_storage"], device)
             replay_buffer.load_state_dict(buffer_state)

@@ -17,8 +17,9 @@
 
 from __future__ import annotations
 
+import difflib
 import logging
-import os
+import sys
 from collections.abc import Iterable, Sequence
 from typing import Any
 
@@ -31,12 +32,14 @@ from torchrl_least.training.presets import (
     PAPER_BUDGET,
     task_preset,
 )
-from torchrl_least.training.resume import ResumeMismatch, RunFinished, resolve_run
+from torchrl_least.training.resume import ResumeMismatch, RunFinished, flatten_config, resolve_run
+from torchrl_least.training.run_folder import experiment_name, run_folder, task_name
 from torchrl_least.training.validation import validate_config, validate_stop_rule
 
 __all__ = [
     "ResumeMismatch",
     "RunFinished",
+    "check_override_keys",
     "command_line_overrides",
     "overridden_keys",
     "resolve_config",
@@ -72,10 +75,34 @@ def overridden_keys(overrides: Iterable[str]) -> set[str]:
     return keys
 
 
-def _hydra_output_dir() -> str | None:
-    from hydra.core.hydra_config import HydraConfig
+def check_override_keys(config_dir: str, config_name: str, argv: Sequence[str] | None = None) -> None:
+    """Exits with one line when a command-line override sets a key the recipe's config lacks, naming the key meant.
 
-    return HydraConfig.get().runtime.output_dir if HydraConfig.initialized() else None
+    Call it before the recipe's ``@hydra.main`` function: Hydra would refuse the key too, but in
+    several lines that do not say which key was meant (``least.start_frame`` for
+    ``least.start_frames``). Config-group choices (``hydra/launcher=slurm``), ``+key=`` additions,
+    ``~key`` deletions and ``hydra.*`` keys are left to Hydra.
+
+    Raises:
+        SystemExit: ``config error: ...`` for the first unknown key.
+    """
+    overrides = [arg for arg in (sys.argv[1:] if argv is None else argv)
+                 if "=" in arg and not arg.startswith(("-", "+", "~", "hydra"))]
+    keys = [override.split("=", 1)[0] for override in overrides]
+    if not any("/" not in key for key in keys):
+        return
+    import hydra
+
+    with hydra.initialize_config_dir(config_dir=str(config_dir), version_base=None):
+        leaves = list(flatten_config(hydra.compose(config_name=config_name)))
+    known = set(leaves) | {leaf.rsplit(".", depth)[0] for leaf in leaves for depth in range(1, leaf.count(".") + 1)}
+    for key in keys:
+        if "/" in key or key in known:
+            continue
+        meant = difflib.get_close_matches(key, leaves, n=1, cutoff=0.6)
+        hint = f"did you mean {meant[0]}?" if meant else f"see {config_name}.yaml for the keys"
+        raise SystemExit(f"config error: {key} is not a key of the {config_name} config; {hint} "
+                         f"(+{key}=... adds a new key)")
 
 
 def resolve_config(cfg: DictConfig, algorithm: str, overrides: Sequence[str] | None = None) -> DictConfig:
@@ -135,11 +162,6 @@ def migrate_least_config(least: DictConfig) -> None:
         least.omega_band = [0.25, 0.75]
 
 
-def task_name(env: DictConfig) -> str:
-    """``env.name``, or ``DOMAIN-TASK`` for a dm_control task: the task in run names and titles."""
-    return f"{env.name}-{env.task}" if env.get("library") == "dm_control" else str(env.name)
-
-
 def _fill_task_defaults(cfg: DictConfig, algorithm: str) -> None:
     """Fills the ``null`` keys whose value depends on the task, the algorithm or the run.
 
@@ -180,11 +202,7 @@ def _fill_task_defaults(cfg: DictConfig, algorithm: str) -> None:
     if preset.derived:
         chosen = ", ".join(f"{key}={value}" for key, value in derived.items())
         log.info("%s has no preset; defaults derived for %s: %s", task_name(cfg.env), algorithm, chosen or "none")
-    if cfg.logger.exp_name is None:
-        mode = "least" if least.enabled else "vanilla"
-        cfg.logger.exp_name = f"{algorithm}_{task_name(cfg.env)}_{mode}_seed{cfg.seed}"
+    cfg.logger.exp_name = experiment_name(cfg, algorithm)
     if "snapshot_frames" not in cfg.logger:  # a config saved before the key existed (resume)
         cfg.logger.snapshot_frames = []
-    if cfg.logger.log_dir is None:
-        cfg.logger.log_dir = _hydra_output_dir() or os.path.join("outputs", cfg.logger.exp_name)
-    cfg.logger.log_dir = os.path.abspath(os.path.expanduser(cfg.logger.log_dir))
+    cfg.logger.log_dir = run_folder(cfg, algorithm)

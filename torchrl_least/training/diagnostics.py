@@ -99,12 +99,14 @@ class LeastRunFiles:
         self.log_dir = Path(log_dir)
         self.every = max(1, int(every))
         self._next_write = 0
-        self._start_saved = least is None or find_start_set(self.log_dir, least.start_frames) is not None
+        self._start_saved: bool | None = True if least is None else None  # None: not looked up yet
 
     def update(self, frames: int, final: bool = False) -> None:
         least = self.least
         if least is None:
             return
+        if self._start_saved is None:  # read once the run has started: a fresh start moved old sets aside
+            self._start_saved = find_start_set(self.log_dir, least.start_frames) is not None
         if not self._start_saved and least.active:  # start_frames seen and init_episodes stored
             self.log_dir.mkdir(parents=True, exist_ok=True)
             np.savez_compressed(self.log_dir / f"reflection_set_{frames}.npz", **active_set_arrays(least.reflection_set))

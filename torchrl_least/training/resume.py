@@ -37,6 +37,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_least.training.checkpoint import CHECKPOINT_DIR, find_checkpoint, load_checkpoint
+from torchrl_least.training.run_folder import CONFIG_FILE, REPLACED_DIR, run_folder
 
 __all__ = [
     "BUDGET_KEY",
@@ -44,6 +45,7 @@ __all__ = [
     "WARNED_KEYS",
     "ResumeMismatch",
     "RunFinished",
+    "check_stopped_run",
     "config_differences",
     "flatten_config",
     "resolve_resume",
@@ -51,6 +53,9 @@ __all__ = [
 ]
 
 log = logging.getLogger("torchrl_least.training")
+
+_WAYS_OUT = ("To keep that run, ask for it as it was; to start this one, pass resume=null (a fresh run in that "
+             f"folder: the old run's files move to {REPLACED_DIR}/) or another logger.log_dir.")
 
 BUDGET_KEY = "collector.total_frames"
 """The one run-defining key a resume may change (upwards of the frames already collected)."""
@@ -157,7 +162,7 @@ def resolve_resume(
         ValueError: a checkpoint of another algorithm, or a budget not above the frames done.
     """
     mode = cfg.get("resume")
-    found = _checkpoint_of(cfg, mode) if mode else None
+    found = _checkpoint_of(cfg, mode, algorithm) if mode else None
     if found is None:
         return None
     checkpoint, run_dir = found
@@ -185,8 +190,7 @@ def resolve_resume(
         raise ResumeMismatch(
             f"resume={mode}: {folder} holds a run ({frames} frames) that this command does not describe; "
             f"these keys differ (checkpoint → requested):\n{_listing(differences['defining'])}\n"
-            "Nothing was changed on disk. To keep that run, ask for it as it was; to start this one, pass "
-            "resume=null (a fresh run in that folder, replacing its logs) or another logger.log_dir."
+            f"Nothing was changed on disk. {_WAYS_OUT}"
         )
     old_total = saved_cfg.collector.total_frames
     new_total = OmegaConf.select(requested, BUDGET_KEY) if differences["budget"] else old_total
@@ -230,7 +234,7 @@ def _check_run_folder(mode: str, run_dir: str, saved_cfg: DictConfig, requested:
                  os.path.abspath(os.path.expanduser(saved_dir)), run_dir)
 
 
-def _checkpoint_of(cfg: DictConfig, mode: str) -> tuple[Path, str] | None:
+def _checkpoint_of(cfg: DictConfig, mode: str, algorithm: str) -> tuple[Path, str] | None:
     """``(checkpoint, its run folder)`` that ``resume=mode`` points at; ``None``: a fresh run.
 
     The run folder is read from the path given (``<run>``, ``<run>/checkpoints`` or a file in
@@ -243,12 +247,7 @@ def _checkpoint_of(cfg: DictConfig, mode: str) -> tuple[Path, str] | None:
         if folder.name == CHECKPOINT_DIR:
             folder = folder.parent
         return checkpoint, os.path.abspath(folder)
-    from torchrl_least.training.config import _hydra_output_dir
-
-    run_dir = cfg.logger.get("log_dir") or _hydra_output_dir()
-    if run_dir is None:
-        return None
-    run_dir = os.path.abspath(os.path.expanduser(run_dir))
+    run_dir = run_folder(cfg, algorithm)
     try:
         return find_checkpoint(run_dir), run_dir
     except ValueError:
@@ -280,8 +279,38 @@ def resolve_run(
     The check against a checkpoint (:func:`resolve_resume`) comes first and writes nothing;
     ``complete`` fills and checks the checkpoint's config with this command line's keys applied.
     """
+    mode = cfg.get("resume")
     resumed = resolve_resume(cfg, algorithm, explicit, resolve_fresh, migrate)
-    if resumed is None:
-        cfg.resume = None
-        return resolve_fresh(cfg)
-    return complete(resumed[0])
+    if resumed is not None:
+        return complete(resumed[0])
+    cfg.resume = None
+    fresh = resolve_fresh(cfg)
+    if mode == "auto":
+        check_stopped_run(fresh, migrate)
+    return fresh
+
+
+def check_stopped_run(fresh: DictConfig, migrate: Callable[[DictConfig], None] = lambda _cfg: None) -> None:
+    """``resume=auto`` with no checkpoint: the run folder's ``config.yaml``, if any, must be the requested run's.
+
+    A run killed before its first checkpoint (or with ``checkpoint.every=0``) leaves its logs and
+    ``config.yaml``. Starting the same run again replaces them (the start moves them aside and
+    says so); another run is refused like a checkpoint of another run.
+
+    Raises:
+        ResumeMismatch: the folder's ``config.yaml`` differs in keys that define the run.
+    """
+    path = Path(fresh.logger.log_dir) / CONFIG_FILE
+    if not path.is_file():
+        return
+    saved = OmegaConf.load(path)
+    migrate(saved)
+    differences = config_differences(saved, fresh)
+    if differences["defining"]:
+        raise ResumeMismatch(
+            f"resume=auto: {fresh.logger.log_dir} holds the logs of a run stopped before its first checkpoint, and "
+            f"this command does not describe it; these keys differ ({CONFIG_FILE} → requested):\n"
+            f"{_listing(differences['defining'])}\nNothing was changed on disk. {_WAYS_OUT}"
+        )
+    log.info("resume=auto: %s holds the logs of this run, stopped before its first checkpoint: it starts again from "
+             "frame 0, and its earlier files move to %s/ when it starts", fresh.logger.log_dir, REPLACED_DIR)

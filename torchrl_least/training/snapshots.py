@@ -79,7 +79,8 @@ class ReplaySnapshot:
         self.log_dir = Path(log_dir)
         self.value_hook = value_hook
         self.pending = sorted({int(frame) for frame in frames if int(frame) >= frames_done})
-        self.pending = [frame for frame in self.pending if not snapshot_path(log_dir, frame).exists()]
+        if frames_done > 0:  # a resume keeps the interrupted run's snapshots (a fresh start moves them aside)
+            self.pending = [frame for frame in self.pending if not snapshot_path(log_dir, frame).exists()]
         self._values = np.full((2, capacity), np.nan, dtype=np.float32)
         self._next = 0
         self._size = 0
