@@ -19,6 +19,7 @@ import pytest
 from torchrl_least.analysis import read_scalars
 from torchrl_least.report import find_runs, group_runs
 from torchrl_least.training import find_checkpoint, load_checkpoint
+from torchrl_least.training.run_folder import RUN_LOG_FILE
 
 pytest.importorskip("hydra_plugins.hydra_submitit_launcher", reason='pip install -e ".[sweep]"')
 pytestmark = pytest.mark.slow
@@ -54,7 +55,8 @@ def latest_frames(job_dir: Path) -> int:
 
 
 def job_log(job_dir: Path) -> str:
-    return (job_dir / "sac_least.log").read_text()
+    """A job's own log: its run folder's run.log (Hydra writes no log file there)."""
+    return (job_dir / RUN_LOG_FILE).read_text()
 
 
 def test_submitit_local_multirun_runs_both_jobs_and_the_report_reads_them(tmp_path):
@@ -77,8 +79,12 @@ def test_submitit_local_multirun_runs_both_jobs_and_the_report_reads_them(tmp_pa
     again = subprocess.run(multirun_command(sweep_dir, 1000), cwd=tmp_path, env=job_env(), capture_output=True,
                            text=True, timeout=TIMEOUT)
     assert again.returncode == 0, again.stderr[-3000:]
+    # A finished job's start changes nothing in its folder, run.log included: it says so on its
+    # console, which submitit keeps in .submitit/<job id>/<job id>_0_log.out.
+    consoles = "".join(path.read_text() for path in (sweep_dir / ".submitit").glob("*/*_log.out"))
     for job in ("0", "1"):
-        assert "already finished (1000 of 1000 frames)" in job_log(sweep_dir / job)
+        assert f"{sweep_dir / job} already finished (1000 of 1000 frames)" in consoles, consoles[-2000:]
+        assert "already finished" not in job_log(sweep_dir / job)
 
 
 def test_sigkilled_multirun_started_again_resumes_each_job_from_its_checkpoint(tmp_path):

@@ -142,7 +142,8 @@ def test_replay_snapshot_keeps_the_last_transitions_and_writes_at_its_frames(tmp
 
     resumed = ReplaySnapshot(tmp_path, [100, 250, 400, 500], capacity=3, frames_done=300)
     assert resumed.pending == [400, 500]  # frames passed before the resume are skipped
-    assert ReplaySnapshot(tmp_path, [250, 400], frames_done=0).pending == [400]  # already written
+    assert ReplaySnapshot(tmp_path, [250, 400], frames_done=200).pending == [400]  # a resume keeps 250's, written
+    assert ReplaySnapshot(tmp_path, [250, 400], frames_done=0).pending == [250, 400]  # a fresh start moves it aside
     with pytest.raises(KeyError, match="value_hook"):
         ReplaySnapshot(tmp_path, [10]).update(transitions(2), 10)
     with pytest.raises(ValueError, match="frames"):
