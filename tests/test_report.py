@@ -427,7 +427,8 @@ def test_the_verdict_table_reads_the_committed_runs():
     assert hopper[6].startswith("0.78 [") and hopper[7] == "0.402 vs 0.330"  # the single final evaluation's IQM
     assert hopper[8] == "300,000 vs 280,000 (0.93)" and hopper[-1] == "unclear"
     assert rows["HalfCheetah-v5"][-2] == "2.4 %" and rows["HalfCheetah-v5"][-1] == "no"
-    assert rows["Walker2d-v5"][-1].endswith("(3 of 5 seeds)")
+    walker = rows["Walker2d-v5"]  # the 2 × 2's corrected-code pairs; the falls-counted runs sit elsewhere
+    assert walker[3] == "1 of 5" and walker[5].startswith("0.158 ") and walker[-1] == "no (1 of 5 seeds)"
     assert set(rows) == {"pointmaze-small", "Walker2d-v5", "Hopper-v5", "HalfCheetah-v5"}
     assert all(row[-1].split(" ")[0] in ("yes", "no", "unclear", "not run yet") for row in rows.values())
 
@@ -483,7 +484,7 @@ def test_the_maze_seed_table_reads_the_committed_runs():
 
 
 def test_the_mujoco_seed_table_reads_the_committed_runs():
-    """results/mujoco_seeds.py: HalfCheetah's finals are §2's hand-typed ones; Walker2d seed 0's cuts the verdict's."""
+    """results/mujoco_seeds.py: HalfCheetah's finals are §2's hand-typed ones; Walker2d seed 3's cuts the verdict's."""
     mujoco_seeds = _load_results_script("mujoco_seeds")
     cheetah = {(row[0], row[1]): row for row in mujoco_seeds.seed_rows(ROOT / "results" / "halfcheetah_td3")}
     assert len(cheetah) == 6 and all(len(row) == len(mujoco_seeds.HEADER) for row in cheetah.values())
@@ -495,9 +496,10 @@ def test_the_mujoco_seed_table_reads_the_committed_runs():
     assert abs(np.mean(shares) - 5.8) < 0.05
     assert cheetah[("0", "TD3")][5:7] == ["—", "—"]  # vanilla: no cut columns
     walker = {(row[0], row[1]): row for row in mujoco_seeds.seed_rows(ROOT / "results" / "walker2d_td3")}
-    least = walker[("0", "TD3+LEAST")]
-    assert least[2] == "2,971" and least[5] == "466 of 720 (64.7 %)" and least[6] == "169 (73–451)"
-    assert walker[("0", "TD3")][3] == "1,830 (260,000)" and least[4] == "280,000"
+    assert {seed for seed, _ in walker} == {"3"}  # the seeds whose TD3 and TD3+LEAST runs are both there
+    least = walker[("3", "TD3+LEAST")]
+    assert least[2] == "920" and least[5] == "619 of 1,208 (51.2 %)" and least[6] == "103 (46–256)"
+    assert walker[("3", "TD3")][3] == "1,650 (300,000)" and least[4] == "not reached"
 
 
 def test_a_readme_block_needs_its_two_markers():

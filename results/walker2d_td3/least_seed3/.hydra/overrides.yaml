@@ -1,0 +1,12 @@
+- env.name=Walker2d-v5
+- collector.total_frames=300000
+- least.start_frames=100000
+- logger.eval_every=20000
+- logger.eval_episodes=5
+- logger.snapshot_frames=[200000]
+- checkpoint.every=25000
+- num_threads=1
+- checkpoint.save_buffer=true
+- seed=3
+- least.enabled=true
+- logger.log_dir=results/walker2d_td3/least_seed3
