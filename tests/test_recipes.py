@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import csv
 import json
-import logging
 import os
 import re
 import shutil
@@ -24,7 +23,6 @@ import numpy as np
 import pytest
 import torch
 from factories import readme_smoke_overrides
-from hydra.core.global_hydra import GlobalHydra
 
 from torchrl_least.training import (
     STOP_STEPS_FILE,
@@ -826,32 +824,32 @@ def test_rerunning_into_a_run_folder_never_continues_another_run(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("resume", ["auto", "null"])
-def test_a_start_that_crashes_while_building_leaves_the_folder_as_it_was(tmp_path, monkeypatch, capfd, resume):
-    """A resume (auto) or a fresh start over an old run (null) that fails before training changes no file."""
+def test_a_start_that_crashes_while_building_leaves_the_folder_as_it_was(tmp_path, resume):
+    """A resume (auto) or a fresh start over an old run (null) that fails before training changes no file.
+
+    Through Hydra, as from the command line (its job folder is the run folder here), in a process
+    of its own whose collector build fails.
+    """
     log_dir = tmp_path / "run"
     overrides = [*[o for o in SMOKE if not o.startswith("collector.total_frames")], "collector.total_frames=600",
                  "env.name=Hopper-v5", "logger.backend=csv"]
     run_recipe("sac", *overrides, f"hydra.run.dir={log_dir}", cwd=tmp_path)
     before = _folder_digest(log_dir)
-    monkeypatch.syspath_prepend(str(RECIPES))
-    import sac_least
-
-    built = []
-
-    def broken_collector(*_args, **_kwargs):
-        built.append(True)
-        raise RuntimeError("the collector could not be built")
-
-    monkeypatch.setattr(sac_least, "make_collector", broken_collector)
-    # Through Hydra, as from the command line: its job folder is the run folder here.
-    monkeypatch.setattr(sys, "argv", ["sac_least.py", f"--config-path={CONFIG_DIR}", *overrides, "collector.total_frames=800", f"resume={resume}",
-                                      f"hydra.run.dir={log_dir}"])
-    try:
-        with pytest.raises(SystemExit) as exited:  # Hydra reports the error (its traceback kept) and exits
-            sac_least.main()
-    finally:
-        GlobalHydra.instance().clear()
-        logging.getLogger().handlers.clear()  # Hydra's console handler
-    assert built, f"the start must get as far as building the collector (exit: {exited.value.code!r}):\n" + \
-        capfd.readouterr().err[-3000:]
+    argv = ["sac_least.py", f"--config-path={CONFIG_DIR}", *overrides, "collector.total_frames=800",
+            f"resume={resume}", f"hydra.run.dir={log_dir}"]
+    script = "\n".join([
+        "import sys",
+        f"sys.path.insert(0, {str(RECIPES)!r})",
+        "import sac_least",
+        "def broken_collector(*_args, **_kwargs):",
+        "    print('building the collector', flush=True)",
+        "    raise RuntimeError('the collector could not be built')",
+        "sac_least.make_collector = broken_collector",
+        f"sys.argv = {argv!r}",
+        "sac_least.main()",
+    ])
+    proc = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, env=recipe_env(), capture_output=True,
+                          text=True, timeout=TIMEOUT)
+    assert proc.returncode != 0 and "building the collector" in proc.stdout, proc.stderr[-3000:]
+    assert "could not be built" in proc.stderr  # Hydra reports the error, its traceback kept
     assert _folder_digest(log_dir) == before
