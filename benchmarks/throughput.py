@@ -1,13 +1,15 @@
 """Training-phase frames/s of our recipes (LEAST off and on) beside Stable-Baselines3, on one machine.
 
 One invocation runs, in fresh processes and alternating so that machine drift hits everyone
-alike: ``recipes/td3_least.py`` and ``recipes/sac_least.py`` with LEAST off and on, and
-Stable-Baselines3's TD3 and SAC at the same settings (HalfCheetah-v5, one env, UTD 1, batch 256,
-256-256 networks; SB3 runs from its own virtualenv, ``.venv-sb3``, built on first use). Each run
-plays ``--warmup-frames`` random actions, then ``--train-frames`` of training; the figure is the
-frames collected while training over the wall time of collection plus updates. The table gives
-the median over ``--repeats``, the ratio of each of ours to the fastest peer of the same algorithm,
-LEAST on / off, and each run's peak resident memory.
+alike: ``recipes/td3_least.py`` and ``recipes/sac_least.py`` with LEAST off and on, a plain
+PyTorch loop of the same algorithm (``benchmarks/plain_loop.py``: no TorchRL, ``nn.Sequential``
+networks, a NumPy replay) and Stable-Baselines3's TD3 and SAC, all at the same settings
+(HalfCheetah-v5, one env, UTD 1, batch 256, 256-256 networks; SB3 runs from its own virtualenv,
+``.venv-sb3``, built on first use). Each run plays ``--warmup-frames`` random actions, then
+``--train-frames`` of training; the figure is the frames collected while training over the wall
+time of collection plus updates. The table gives the median over ``--repeats``, the ratio of
+each of ours to the plain loop and to SB3 of the same algorithm, LEAST on / off, and each run's
+peak resident memory.
 
 ``--multirun`` instead measures the experiment launcher's question: on this machine, do two
 seeds side by side with one thread each beat one seed at a time with every core?
@@ -17,7 +19,8 @@ Examples::
     python benchmarks/throughput.py                         # the table (builds .venv-sb3 first if needed)
     python benchmarks/throughput.py --repeats 5 --algorithms td3
     python benchmarks/throughput.py --with-redq             # adds our REDQ (LEAST off)
-    python benchmarks/throughput.py --no-sb3 --num-envs 4   # ours only, 4 batched envs
+    python benchmarks/throughput.py --no-sb3 --num-envs 4   # ours and the plain loop, 4 batched envs (ours)
+    python benchmarks/throughput.py --no-sb3 --no-plain      # ours only
     python benchmarks/throughput.py --multirun --algorithms sac
 """
 
@@ -65,7 +68,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="our recipes' collector.num_envs (batched envs; SB3 always steps one)")
     parser.add_argument("--threads", type=int, default=None,
                         help="torch threads per run (all runs); default: torch's own (one per core)")
-    parser.add_argument("--no-sb3", action="store_true", help="skip Stable-Baselines3 (ours only)")
+    parser.add_argument("--no-sb3", action="store_true", help="skip Stable-Baselines3")
+    parser.add_argument("--no-plain", action="store_true", help="skip the plain PyTorch loop (plain_loop.py)")
     parser.add_argument("--with-redq", action="store_true", help="also our REDQ recipe, LEAST off")
     parser.add_argument("--with-bf16", action="store_true",
                         help="also our recipes with optim.precision=bf16 (LEAST off), beside fp32")
@@ -180,6 +184,20 @@ def run_sb3(algorithm: str, args: argparse.Namespace, workdir: Path) -> Run:
     return Run(json.loads(stdout.strip().splitlines()[-1])["training_fps"], peak)
 
 
+def run_plain(algorithm: str, args: argparse.Namespace, workdir: Path) -> Run:
+    command = [sys.executable, str(ROOT / "benchmarks" / "plain_loop.py"), "--algorithm", algorithm,
+               "--env", args.env, "--warmup-frames", str(args.warmup_frames), "--train-frames", str(args.train_frames)]
+    if args.threads is not None:
+        command += ["--threads", str(args.threads)]
+    proc = _spawn(command, workdir, args.threads)
+    stdout, peak = _wait(proc, f"plain {algorithm}")
+    return Run(json.loads(stdout.strip().splitlines()[-1])["training_fps"], peak)
+
+
+RUNNERS = {"sb3": run_sb3, "plain": run_plain}
+LABELS = {"sb3": "SB3", "plain": "plain loop"}
+
+
 def machine() -> str:
     import torch
 
@@ -193,6 +211,8 @@ def table(args: argparse.Namespace) -> None:
         configs += [("ours", algorithm, False, "fp32"), ("ours", algorithm, True, "fp32")]
         if args.with_bf16:
             configs.append(("ours", algorithm, False, "bf16"))
+        if not args.no_plain:
+            configs.append(("plain", algorithm, False, "fp32"))
         if not args.no_sb3:
             configs.append(("sb3", algorithm, False, "fp32"))
     if args.with_redq:
@@ -203,32 +223,34 @@ def table(args: argparse.Namespace) -> None:
             # reverse the order every other repeat: a drift in machine load then hits all alike
             for config in configs if repeat % 2 == 0 else configs[::-1]:
                 who, algorithm, least, precision = config
-                run = (run_sb3(algorithm, args, Path(tmp)) if who == "sb3"
+                run = (RUNNERS[who](algorithm, args, Path(tmp)) if who in RUNNERS
                        else run_recipe(algorithm, least, args, Path(tmp), precision))
                 results.setdefault(config, []).append(run)
-                label = f"SB3 {algorithm}" if who == "sb3" else (
+                label = f"{LABELS[who]} {algorithm}" if who in RUNNERS else (
                     f"ours {algorithm} LEAST {'on' if least else 'off'}" + (" bf16" if precision == "bf16" else ""))
                 print(f"  repeat {repeat + 1}/{args.repeats} {label:22s} {run.fps:7.1f} frames/s  "
                       f"peak RSS {run.peak_rss_mib:6.0f} MiB", flush=True)
 
     threads = args.threads if args.threads is not None else "torch default"
-    envs = "one env" if args.num_envs == 1 else f"{args.num_envs} envs (ours), one (SB3)"
+    envs = "one env" if args.num_envs == 1 else f"{args.num_envs} envs (ours), one (plain loop, SB3)"
     print(f"\n{machine()}; {args.env}, UTD 1, batch 256, 256-256, {envs}, {args.warmup_frames} warm-up + "
           f"{args.train_frames} training frames per run, threads: {threads}, median of {args.repeats}\n")
-    print("| run | frames/s (median) | × fastest peer | LEAST on / off | bf16 / fp32 | peak RSS (MiB) | runs |")
-    print("|---|---|---|---|---|---|---|")
+    print("| run | frames/s (median) | × plain loop | × SB3 | LEAST on / off | bf16 / fp32 | peak RSS (MiB) | runs |")
+    print("|---|---|---|---|---|---|---|---|")
     for config, runs in results.items():
         who, algorithm, least, precision = config
         fps = statistics.median(run.fps for run in runs)
-        peer = results.get(("sb3", algorithm, False, "fp32"))
-        peer_ratio = f"{fps / statistics.median(r.fps for r in peer):.2f}" if peer and who == "ours" else ""
+        ratios = {}
+        for peer_name in RUNNERS:
+            peer = results.get((peer_name, algorithm, False, "fp32"))
+            ratios[peer_name] = f"{fps / statistics.median(r.fps for r in peer):.2f}" if peer and who == "ours" else ""
         off = statistics.median(r.fps for r in results.get(("ours", algorithm, False, "fp32"), runs))
         on_off = f"{fps / off:.3f}" if who == "ours" and least else ""
         bf16_ratio = f"{fps / off:.3f}" if precision == "bf16" else ""
-        label = f"SB3 {algorithm.upper()}" if who == "sb3" else (
+        label = f"{LABELS[who]} {algorithm.upper()}" if who in RUNNERS else (
             f"ours {algorithm.upper()}" + (" + LEAST" if least else "") + (" bf16" if precision == "bf16" else ""))
         rss = max(run.peak_rss_mib for run in runs)
-        print(f"| {label} | {fps:.1f} | {peer_ratio} | {on_off} | {bf16_ratio} | {rss:.0f} | "
+        print(f"| {label} | {fps:.1f} | {ratios['plain']} | {ratios['sb3']} | {on_off} | {bf16_ratio} | {rss:.0f} | "
               f"{' '.join(f'{r.fps:.1f}' for r in runs)} |")
 
 

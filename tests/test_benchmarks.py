@@ -17,6 +17,7 @@ from torchrl_least.training import resolve_config
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+import plain_loop  # noqa: E402
 import throughput  # noqa: E402
 import update_device_check  # noqa: E402
 
@@ -33,6 +34,82 @@ def test_throughput_recipe_commands_are_valid_configs(tmp_path, algorithm, least
     cfg = resolve_config(cfg, algorithm, overrides=overrides)
     assert cfg.least.enabled is least and cfg.num_threads == 1 and cfg.seed == 1
     assert cfg.collector.total_frames == 1400 and cfg.optim.batch_size == 256
+
+
+@pytest.mark.parametrize("algorithm", ["td3", "sac"])
+def test_plain_loop_trains_on_halfcheetah(algorithm):
+    """The yardstick loop runs end to end (warm-up, then one update per frame) and its critic trains."""
+    result = plain_loop.train(algorithm, "HalfCheetah-v5", warmup_frames=256, train_frames=40, seed=0, capacity=1000)
+    assert result["training_fps"] > 0
+    assert 0 < result["critic_loss"] < float("inf")
+
+
+def test_plain_loop_rejects_bad_budgets():
+    with pytest.raises(ValueError, match="warmup_frames must be >= the batch size 256"):
+        plain_loop.train("td3", "HalfCheetah-v5", warmup_frames=10, train_frames=10, seed=0)
+    with pytest.raises(ValueError, match="train_frames must be >= 1"):
+        plain_loop.train("td3", "HalfCheetah-v5", warmup_frames=256, train_frames=0, seed=0)
+
+
+def test_plain_sac_log_prob_is_the_tanh_normal_one():
+    """The hand-written tanh correction equals torch's TanhTransform log-probability."""
+    import torch
+    from torch.distributions import Normal, TransformedDistribution
+    from torch.distributions.transforms import TanhTransform
+
+    torch.manual_seed(0)
+    agent = plain_loop.SAC(obs_dim=5, action_dim=3)
+    obs = torch.randn(64, 5)
+    torch.manual_seed(1)
+    action, log_prob = agent.sample(obs)
+    mean, pre_scale = agent.actor(obs).chunk(2, -1)
+    std = torch.nn.functional.softplus(pre_scale + plain_loop.SOFTPLUS_BIAS).clamp_min(plain_loop.SCALE_LB)
+    reference = TransformedDistribution(Normal(mean, std), [TanhTransform()])
+    torch.manual_seed(1)
+    expected_action = reference.rsample()
+    torch.testing.assert_close(action, expected_action)
+    torch.testing.assert_close(log_prob, reference.log_prob(expected_action.clamp(-1 + 1e-6, 1 - 1e-6)).sum(-1, keepdim=True),
+                               atol=1e-3, rtol=1e-3)
+
+
+@pytest.mark.parametrize("algorithm", ["td3", "sac"])
+def test_plain_loop_networks_are_the_recipes_sizes(algorithm):
+    """The yardstick does the recipe's work: its actor and each critic have the recipe's parameter counts."""
+    import torch
+    from torchrl.data import Bounded
+
+    from torchrl_least.training import make_critic, make_tanh_normal_actor
+
+    recipe = update_device_check._recipe(algorithm)
+    with hydra.initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base=None):
+        cfg = hydra.compose(algorithm, overrides=["logger.backend=none"])
+    cfg = resolve_config(cfg, algorithm, overrides=[])
+    obs_dim, action_dim, device = 17, 6, torch.device("cpu")
+    spec = Bounded(-torch.ones(action_dim), torch.ones(action_dim), (action_dim,))
+    actor = (recipe.make_td3_actor(cfg, obs_dim, spec, device) if algorithm == "td3"
+             else make_tanh_normal_actor(cfg, obs_dim, spec, device))
+    critic = make_critic(cfg, obs_dim, action_dim, device)
+    agent = (plain_loop.TD3 if algorithm == "td3" else plain_loop.SAC)(obs_dim, action_dim)
+
+    def count(module):
+        return sum(p.numel() for p in module.parameters())
+
+    assert count(agent.actor) == count(actor)
+    assert count(agent.q1) == count(agent.q2) == count(critic)
+
+
+def test_throughput_table_gives_ours_over_the_plain_loop_and_sb3(monkeypatch, capsys):
+    fps = {"plain": 100.0, "sb3": 50.0, ("ours", False): 120.0, ("ours", True): 114.0}
+    monkeypatch.setattr(throughput, "RUNNERS", {name: (lambda algorithm, args, workdir, name=name: throughput.Run(
+        fps[name], 1.0)) for name in ("sb3", "plain")})
+    monkeypatch.setattr(throughput, "run_recipe", lambda algorithm, least, args, workdir, precision: throughput.Run(
+        fps[("ours", least)], 1.0))
+    throughput.table(throughput.parse_args(["--algorithms", "sac", "--repeats", "1"]))
+    rows = {line.split(" | ")[0].strip("| "): line.split(" | ") for line in capsys.readouterr().out.splitlines()
+            if line.startswith("| ") and "frames/s" not in line}
+    assert rows["ours SAC"][2:4] == ["1.20", "2.40"]  # × plain loop, × SB3
+    assert rows["ours SAC + LEAST"][2:5] == ["1.14", "2.28", "0.950"]  # and LEAST on / off
+    assert set(rows) == {"ours SAC", "ours SAC + LEAST", "plain loop SAC", "SB3 SAC"}
 
 
 def test_throughput_rejects_bad_arguments():
