@@ -74,7 +74,10 @@ def _build(algorithm: str, cfg):
         actor = recipe.make_td3_actor(cfg, OBS_DIM, SPEC, cpu)
     else:
         actor = make_tanh_normal_actor(cfg, OBS_DIM, SPEC, cpu)
-    loss_module, target_updater = recipe.make_loss_module(cfg, actor, make_critic(cfg, OBS_DIM, ACTION_DIM, cpu), SPEC)
+    network = cfg.network
+    critic = make_critic(cfg, OBS_DIM, ACTION_DIM, cpu, dropout=network.get("critic_dropout", 0.0),
+                         layer_norm=network.get("critic_layer_norm", False))
+    loss_module, target_updater = recipe.make_loss_module(cfg, actor, critic, SPEC)
     return recipe, loss_module, target_updater
 
 
@@ -101,10 +104,11 @@ def _train(algorithm, recipe, loss, loss_module, target_updater, optimizers, bat
     return losses
 
 
+@pytest.mark.parametrize(("algorithm", "preset"), [("td3", "sota"), ("sac", "sota"), ("redq", "sota"), ("sac", "droq")])
 @pytest.mark.parametrize("fused_adam", [False, True])
-@pytest.mark.parametrize("algorithm", ["td3", "sac", "redq"])
-def test_fused_updates_match_torchrl_losses(algorithm, fused_adam):
-    cfg = _cfg(algorithm, f"optim.fused_adam={str(fused_adam).lower()}")
+def test_fused_updates_match_torchrl_losses(algorithm, preset, fused_adam):
+    """DroQ too: its dropout masks are drawn as TorchRL's vmap draws them, so the losses agree."""
+    cfg = _cfg(algorithm, f"optim.fused_adam={str(fused_adam).lower()}", f"preset={preset}")
     torch.manual_seed(0)
     recipe, plain_module, plain_target = _build(algorithm, cfg)
     fused_module = copy.deepcopy(plain_module)
@@ -141,16 +145,37 @@ def test_fused_path_is_the_recipe_default():
         assert make_fused_loss(cfg, loss_module) is not loss_module
 
 
-def test_droq_critics_are_not_fused_and_say_why():
-    cfg = _cfg("sac")
-    actor = make_tanh_normal_actor(cfg, OBS_DIM, SPEC, torch.device("cpu"))
-    critic = make_critic(cfg, OBS_DIM, ACTION_DIM, torch.device("cpu"), dropout=0.01, layer_norm=True)
-    _, loss_module, _ = _build("sac", cfg)
-    droq = _recipe("sac").make_loss_module(cfg, actor, critic, SPEC)[0]
-    assert "dropout" in fusable(droq)
+def test_droq_critics_are_fused_and_dropout_follows_the_training_flag():
+    cfg = _cfg("sac", "preset=droq")
+    _, droq, _ = _build("sac", cfg)
+    assert any(isinstance(m, torch.nn.Dropout) for m in droq.qvalue_network.modules())
+    assert any(isinstance(m, torch.nn.LayerNorm) for m in droq.qvalue_network.modules())
+    fused = make_fused_loss(cfg, droq)
+    assert isinstance(fused, FusedSACLoss)
+    batch = _batches()[0]
+    critic = fused._critic
+    train_a, train_b = critic(batch, droq.qvalue_network_params), critic(batch, droq.qvalue_network_params)
+    assert not torch.equal(train_a, train_b)  # dropout draws a new mask each call
+    # TorchRL keeps the loss' critic out of the loss module's children (loss.eval() leaves it
+    # training, so DroQ's loss always drops out): the layer's own flag is what counts
+    droq.qvalue_network.eval()
+    eval_a, eval_b = critic(batch, droq.qvalue_network_params), critic(batch, droq.qvalue_network_params)
+    torch.testing.assert_close(eval_a, eval_b, rtol=0, atol=0)
+    # in eval mode the first critic's fused output is the module's own under its weights
+    with droq.qvalue_network_params[0].to_module(droq.qvalue_network):
+        first = droq.qvalue_network(batch.clone())["state_action_value"]
+    torch.testing.assert_close(eval_a[0], first, rtol=1e-5, atol=1e-6)
+
+
+def test_dropout_critics_with_shared_masks_are_not_fused_and_say_why():
+    cfg = _cfg("sac", "preset=droq")
+    _, droq, _ = _build("sac", cfg)
+    droq.set_vmap_randomness("same")
+    assert "vmap_randomness='same'" in fusable(droq)
     assert make_fused_loss(cfg, droq) is droq  # auto: TorchRL's loss, logged
     with pytest.raises(ValueError, match="optim.fused_loss=true.*cannot be fused"):
-        make_fused_loss(_cfg("sac", "optim.fused_loss=true"), droq)
+        make_fused_loss(_cfg("sac", "preset=droq", "optim.fused_loss=true"), droq)
+    _, loss_module, _ = _build("sac", _cfg("sac"))
     assert make_fused_loss(_cfg("sac", "optim.fused_loss=false"), loss_module) is loss_module
 
 

@@ -168,7 +168,8 @@ def test_fused_mlp_path_equals_vmap_path_and_falls_back_for_other_critics():
     torch.testing.assert_close(fused[LEAST_KEYS.q], generic[LEAST_KEYS.q])
     torch.testing.assert_close(fused[LEAST_KEYS.td_error], generic[LEAST_KEYS.td_error])
 
-    # a critic with LayerNorm (DroQ-style) is not a plain MLP: the hook uses vmap
+    # an nn.Sequential on two inputs (its forward patched to concatenate them) is not TorchRL's
+    # MLP, which is what the fused path knows how to feed: the hook uses vmap
     critic = TensorDictModule(
         torch.nn.Sequential(torch.nn.Linear(OBS + ACT, 16), torch.nn.LayerNorm(16), torch.nn.ReLU(), torch.nn.Linear(16, 1)),
         in_keys=["observation", "action"], out_keys=["state_action_value"],
@@ -183,6 +184,34 @@ def test_fused_mlp_path_equals_vmap_path_and_falls_back_for_other_critics():
     out = ln_hook(td.clone())
     expected = critic_values(layer_norm_loss, layer_norm_loss.qvalue_network_params, td["observation"], td["action"])
     torch.testing.assert_close(out[LEAST_KEYS.q].squeeze(-1), expected.min(0).values)
+
+
+@pytest.mark.parametrize("training", [True, False])
+def test_droq_critics_take_the_fused_path_with_the_vmap_paths_numbers(training):
+    """Dropout and layer norm (DroQ's critic): one mask over all critics, as vmap's "different" draws it."""
+    from factories import make_sac_actor
+    from torchrl.modules import MLP, ValueOperator
+    from torchrl.objectives import SACLoss
+
+    critic = ValueOperator(MLP(in_features=OBS + ACT, out_features=1, num_cells=[16, 16], dropout=0.3,
+                               norm_class=torch.nn.LayerNorm, norm_kwargs=[{"normalized_shape": 16}] * 2),
+                           in_keys=["observation", "action"])
+    loss = SACLoss(make_sac_actor(OBS, ACT, SPEC), critic, action_spec=SPEC)
+    loss.make_value_estimator(gamma=0.99)
+    loss.qvalue_network.train(training)
+    hook = LEASTValueHook.from_loss(loss)
+    assert hook._fused_critic is not None
+    td = transition()
+    torch.manual_seed(7)
+    fused = hook(td.clone())
+    hook._fused_critic = None  # the generic vmap path
+    torch.manual_seed(7)
+    generic = hook(td.clone())
+    torch.testing.assert_close(fused[LEAST_KEYS.q], generic[LEAST_KEYS.q])
+    torch.testing.assert_close(fused[LEAST_KEYS.td_error], generic[LEAST_KEYS.td_error])
+    torch.manual_seed(8)
+    again = hook(td.clone())
+    assert torch.equal(again[LEAST_KEYS.q], generic[LEAST_KEYS.q]) is (not training)  # a new mask only in training
 
 
 def _concat_forward(sequential):

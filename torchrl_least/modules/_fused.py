@@ -2,9 +2,11 @@
 
 TorchRL losses evaluate their critic ensemble with ``vmap`` over stacked parameters,
 which costs ~0.4 ms of Python per call at batch 1 — more than the networks' arithmetic.
-For the common case (a ``TensorDictModule`` whose network is a chain of ``nn.Linear``
-and parameter-free activations, like TorchRL's ``MLP``), the same numbers come from one
-``baddbmm`` per layer over all critics at once. The weights are the live parameter
+For the common case (a ``TensorDictModule`` whose network is a chain of ``nn.Linear``,
+parameter-free activations, ``nn.Dropout`` and ``nn.LayerNorm``, like TorchRL's ``MLP`` and
+DroQ's critics), the same numbers come from one ``baddbmm`` per layer over all critics at once.
+Dropout draws one mask over all critics, as ``vmap(randomness="different")`` does, and follows
+the layer's own ``training`` flag. The weights are the live parameter
 tensordict's own tensors (views of them on the value hook's no-grad path), so optimiser and
 target updates are always seen.
 Anything else falls back to ``vmap``.
@@ -13,18 +15,34 @@ Anything else falls back to ``vmap``.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import NamedTuple
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
+from torch.nn import functional as F
 from torchrl.modules import MLP
 
 __all__ = ["fused_mlp_forward"]
 
 _ELEMENTWISE = (nn.ReLU, nn.Tanh, nn.ELU, nn.LeakyReLU, nn.SiLU, nn.GELU, nn.Sigmoid, nn.Identity,
-                nn.Softplus, nn.Mish)
+                nn.Softplus, nn.Mish, nn.Dropout)
+
+
+class _Norm(NamedTuple):
+    """A layer norm step: the affine weight and bias (``None`` without them), its shape and eps."""
+
+    weight: Tensor | None
+    bias: Tensor | None
+    shape: tuple[int, ...]
+    eps: float
+
+    def map(self, fn) -> _Norm:
+        """The same step with ``fn`` applied to its tensors."""
+        return self._replace(weight=None if self.weight is None else fn(self.weight),
+                             bias=None if self.bias is None else fn(self.bias))
 
 
 def _chain(module: nn.Module, prefix: tuple[str, ...]) -> list[tuple[tuple[str, ...], nn.Module]] | None:
@@ -32,6 +50,8 @@ def _chain(module: nn.Module, prefix: tuple[str, ...]) -> list[tuple[tuple[str, 
     if isinstance(module, nn.Linear):
         return [(prefix, module)]
     if isinstance(module, _ELEMENTWISE):
+        return [(prefix, module)]
+    if type(module) is nn.LayerNorm and len(module.normalized_shape) == 1:
         return [(prefix, module)]
     if type(module) in (nn.Sequential, MLP):
         layers = []
@@ -89,8 +109,11 @@ class _FusedMLP:
     def __init__(self, layers: list[tuple[tuple[str, ...], nn.Module]], in_keys: list) -> None:
         self.in_keys = in_keys
         self._first_weight = (*layers[0][0], "weight")
-        # the activations' own forward: the same function without nn.Module's call machinery
-        self._steps = [(key, None) if isinstance(layer, nn.Linear) else (key, layer.forward) for key, layer in layers]
+        # the activations' own forward: the same function without nn.Module's call machinery (a
+        # Dropout's reads its live training flag); a layer norm is a step with parameters
+        self._steps = [(key, None) if isinstance(layer, nn.Linear)
+                       else (key, layer) if isinstance(layer, nn.LayerNorm) else (key, layer.forward)
+                       for key, layer in layers]
         self._leaves_cache: dict[int, tuple[Tensor, list]] = {}
         self._prepared_cache: dict[int, tuple[Tensor, list, tuple[int, list]]] = {}
 
@@ -106,7 +129,10 @@ class _FusedMLP:
         if cached is not None and cached[0] is first:
             return cached[1]
         plan = [
-            (params[(*key, "weight")], params.get((*key, "bias"))) if activation is None else activation
+            (params[(*key, "weight")], params.get((*key, "bias"))) if activation is None
+            else _Norm(params.get((*key, "weight")), params.get((*key, "bias")), tuple(activation.normalized_shape),
+                       activation.eps) if isinstance(activation, nn.LayerNorm)
+            else activation
             for key, activation in self._steps
         ]
         if first.grad_fn is not None:
@@ -136,7 +162,8 @@ class _FusedMLP:
             num_nets = first
         if detach or first is not None:
             plan = [
-                tuple(None if t is None else _view(t, detach, first) for t in step) if type(step) is tuple else step
+                tuple(None if t is None else _view(t, detach, first) for t in step) if type(step) is tuple
+                else step.map(lambda t: _view(t, detach, first)) if type(step) is _Norm else step
                 for step in plan
             ]
         # The env's inverse transforms may hand back a float64 action: compute in the weights' dtype.
@@ -176,7 +203,7 @@ class _FusedMLP:
         if first.grad_fn is None:
             if len(self._prepared_cache) >= 8:
                 self._prepared_cache.clear()
-            tensors = [t for step in plan if type(step) is tuple for t in step if t is not None]
+            tensors = [t for step in plan if type(step) in (tuple, _Norm) for t in step[:2] if t is not None]
             self._prepared_cache[id(params)] = (first, [(t, t.data_ptr()) for t in tensors], prepared)
         return prepared
 
@@ -201,6 +228,8 @@ def _layer_views(plan: list, stacked: bool) -> list:
                 weight = weight.unsqueeze(0)
                 bias = None if bias is None else bias.unsqueeze(0)
             layers.append((None if bias is None else bias.unsqueeze(1), weight.transpose(-1, -2)))
+        elif type(step) is _Norm:  # weight and bias as (N, 1, features), to broadcast over the batch
+            layers.append(step.map(lambda t: (t if stacked else t.unsqueeze(0)).unsqueeze(1)))
         else:
             layers.append(step)
     return layers
@@ -212,6 +241,10 @@ def _apply_layers(x: Tensor, layers: list) -> Tensor:
         if type(step) is tuple:
             bias, weight_t = step
             x = torch.bmm(x, weight_t) if bias is None else torch.baddbmm(bias, x, weight_t)
+        elif type(step) is _Norm:
+            x = F.layer_norm(x, step.shape, eps=step.eps)
+            x = x if step.weight is None else x * step.weight
+            x = x if step.bias is None else x + step.bias
         else:
             x = step(x)
     return x

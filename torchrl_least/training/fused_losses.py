@@ -3,9 +3,10 @@
 TorchRL's losses evaluate a critic ensemble with ``vmap`` over stacked parameters and move
 every intermediate through tensordicts. On a CPU at batch 256 that costs ~2.5 ms of Python per
 TD3 value loss on top of ~1.3 ms of arithmetic. When the networks are the recipes' usual ones (a
-TorchRL ``MLP`` critic, TD3's MLP + ``TanhModule`` actor, SAC's MLP + ``NormalParamExtractor`` +
-``TanhNormal`` actor), the classes here compute the same losses with one ``baddbmm`` per layer
-over all critics, reading the loss module's own parameter tensordicts at every call. They do
+TorchRL ``MLP`` critic, with DroQ's dropout and layer norm or without, TD3's MLP +
+``TanhModule`` actor, SAC's MLP + ``NormalParamExtractor`` + ``TanhNormal`` actor), the
+classes here compute the same losses with one ``baddbmm`` per layer over all critics, reading
+the loss module's own parameter tensordicts at every call. They do
 the same random draws in the same order as the TorchRL loss, so on the same batch and RNG state
 they give the same losses and gradients (to float rounding; ``tests/test_fused_losses.py``).
 
@@ -71,9 +72,13 @@ def _critic_forward(loss_module: LossModule):
     forward = fused_mlp_forward(loss_module.qvalue_network)
     if forward is None:
         raise _NotFusable(
-            "the critic is not a TensorDictModule over a plain MLP of Linear layers and activations"
-            " (dropout and layer norm, e.g. DroQ, are not fused)"
+            "the critic is not a TensorDictModule over an MLP of Linear layers, activations, dropout"
+            " and 1-d layer norms"
         )
+    has_dropout = any(isinstance(m, torch.nn.Dropout) for m in loss_module.qvalue_network.modules())
+    if has_dropout and loss_module.vmap_randomness != "different":
+        # the fused forward draws one dropout mask per critic, which is vmap's "different"
+        raise _NotFusable(f"dropout critics with vmap_randomness={loss_module.vmap_randomness!r} (only 'different')")
     return forward
 
 
