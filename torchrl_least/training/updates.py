@@ -45,8 +45,8 @@ def make_fused_loss(cfg: DictConfig, loss_module: LossModule):
     """What the update step calls: ``loss_module`` itself, or its fused view (``optim.fused_loss``),
     wrapped in :class:`Bf16Loss` when ``optim.precision=bf16``.
 
-    ``auto`` fuses when the networks allow it (the recipes' MLPs: not DroQ's dropout and layer
-    norm) and logs which path runs; ``true`` raises if they do not; ``false`` keeps TorchRL's loss.
+    ``auto`` fuses when the networks allow it (the recipes' MLPs, DroQ's dropout and layer norm
+    included) and logs which path runs; ``true`` raises if they do not; ``false`` keeps TorchRL's loss.
     Both paths compute the same losses (:mod:`torchrl_least.training.fused_losses`).
     """
     from torchrl_least.training.fused_losses import fusable, fuse_loss
