@@ -649,20 +649,6 @@ def test_truncate_csv_scalars(tmp_path):
     assert (scalars_dir / "cuts.csv").read_text() == "100,1.0\n200,2.0\n"
 
 
-def test_a_first_version_config_resumes_with_its_column_clip():
-    from omegaconf import OmegaConf
-
-    from torchrl_least.training.config import migrate_least_config
-
-    for legacy, clip in ((True, "column"), (False, "none")):
-        least = OmegaConf.create({"clip_threshold": legacy, "omega_scale": 0.5})
-        migrate_least_config(least)
-        assert least.clip == clip and "clip_threshold" not in least and list(least.omega_band) == [0.25, 0.75]
-    current = OmegaConf.create({"clip": "band", "omega_band": [0.3, 0.6]})
-    migrate_least_config(current)
-    assert current.clip == "band" and list(current.omega_band) == [0.3, 0.6]
-
-
 def test_state_recipes_actors_map_onto_humanoids_action_bounds():
     """Humanoid-v5's actions are bounded ±0.4: TD3's and SAC's tanh actors reach those bounds, not ±1."""
     import sys

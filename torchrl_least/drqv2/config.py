@@ -17,7 +17,6 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl_least.drqv2.presets import LEAST_DMC, dmc_task
 from torchrl_least.training.config import (  # the same resolution and checks, so errors read alike in every recipe
     command_line_overrides,
-    migrate_least_config,
     overridden_keys,
 )
 from torchrl_least.training.resume import resolve_run
@@ -55,7 +54,7 @@ def resolve_drq_config(cfg: DictConfig, overrides: Sequence[str] | None = None) 
         return fresh
 
     # the resumed config is completed as a fresh one is: the task's defaults filled, then checked
-    return resolve_run(cfg, ALGORITHM, explicit, resolve_fresh, resolve_fresh, lambda saved: migrate_least_config(saved.least))
+    return resolve_run(cfg, ALGORITHM, explicit, resolve_fresh, resolve_fresh)
 
 
 def _fill_task_defaults(cfg: DictConfig) -> None:
@@ -75,7 +74,6 @@ def _fill_task_defaults(cfg: DictConfig) -> None:
         if OmegaConf.select(cfg, key) is None:
             OmegaConf.update(cfg, key, value)
     least = cfg.least
-    migrate_least_config(least)
     if least.start_frames is None and isinstance(cfg.collector.total_frames, int):
         least.start_frames = int(round(LEAST_DMC["start_fraction"] * cfg.collector.total_frames))
     if least.omega_scale is None:
@@ -83,8 +81,6 @@ def _fill_task_defaults(cfg: DictConfig) -> None:
     if least.early_step is None and isinstance(cfg.env.max_episode_steps, int):
         least.early_step = max(1, int(round(LEAST_DMC["early_step_fraction"] * cfg.env.max_episode_steps)))
     cfg.logger.exp_name = experiment_name(cfg, ALGORITHM)
-    if "snapshot_frames" not in cfg.logger:  # a config saved before the key existed (resume)
-        cfg.logger.snapshot_frames = []
     cfg.logger.log_dir = run_folder(cfg, ALGORITHM)
 
 

@@ -144,22 +144,7 @@ def resolve_config(cfg: DictConfig, algorithm: str, overrides: Sequence[str] | N
         validate_config(resumed, algorithm)
         return resumed
 
-    return resolve_run(cfg, algorithm, explicit, resolve_fresh, complete, lambda saved: migrate_least_config(saved.least))
-
-
-def migrate_least_config(least: DictConfig) -> None:
-    """Brings a ``least`` config saved by an earlier version up to date (a resumed run's).
-
-    ``clip_threshold: true`` was the column clip, the first version's rule: such a run resumes
-    with ``clip: column`` (``false``: ``none``), never silently with the band.
-    """
-    if "clip_threshold" in least:
-        clip = "column" if least.clip_threshold else "none"
-        del least["clip_threshold"]
-        if "clip" not in least:
-            least.clip = clip
-    if "omega_band" not in least:
-        least.omega_band = [0.25, 0.75]
+    return resolve_run(cfg, algorithm, explicit, resolve_fresh, complete)
 
 
 def _fill_task_defaults(cfg: DictConfig, algorithm: str) -> None:
@@ -168,10 +153,6 @@ def _fill_task_defaults(cfg: DictConfig, algorithm: str) -> None:
     A task without a preset (:func:`~torchrl_least.training.presets.task_preset`) gets the
     paper's rule of thumb, and the run logs one line naming every value it chose that way.
     """
-    if "library" not in cfg.env:  # a config saved before env.library existed (resume)
-        OmegaConf.update(cfg, "env.library", "gymnasium", force_add=True)
-    if "task" not in cfg.env:
-        OmegaConf.update(cfg, "env.task", None, force_add=True)
     preset = task_preset(cfg.env.library, cfg.env.name, cfg.env.task)
     derived = {}
 
@@ -189,7 +170,6 @@ def _fill_task_defaults(cfg: DictConfig, algorithm: str) -> None:
         if key in cfg.optim and cfg.optim[key] is None:
             cfg.optim[key] = cfg.optim.lr
     least = cfg.least
-    migrate_least_config(least)
     if isinstance(cfg.collector.total_frames, int):
         # The paper's start is for a 1M-frame run: keep its fraction of this run's budget.
         fraction = preset.least_start[algorithm] / PAPER_BUDGET
@@ -203,6 +183,4 @@ def _fill_task_defaults(cfg: DictConfig, algorithm: str) -> None:
         chosen = ", ".join(f"{key}={value}" for key, value in derived.items())
         log.info("%s has no preset; defaults derived for %s: %s", task_name(cfg.env), algorithm, chosen or "none")
     cfg.logger.exp_name = experiment_name(cfg, algorithm)
-    if "snapshot_frames" not in cfg.logger:  # a config saved before the key existed (resume)
-        cfg.logger.snapshot_frames = []
     cfg.logger.log_dir = run_folder(cfg, algorithm)

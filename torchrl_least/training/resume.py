@@ -140,7 +140,6 @@ def resolve_resume(
     algorithm: str,
     explicit: set[str],
     resolve_fresh: Callable[[DictConfig], DictConfig],
-    migrate: Callable[[DictConfig], None] = lambda _cfg: None,
 ) -> tuple[DictConfig, int] | None:
     """The resumed run's config and frames, or ``None`` for a fresh run; writes nothing.
 
@@ -150,7 +149,6 @@ def resolve_resume(
         explicit: the keys given on the command line.
         resolve_fresh: the recipe's resolution of a fresh run (presets, filled ``null`` keys,
             checks): what ``resume=auto`` compares against.
-        migrate: brings a config saved by an earlier version up to date, in place.
 
     Returns:
         ``(config, frames)``: the checkpoint's config with this command line's keys applied and
@@ -170,7 +168,6 @@ def resolve_resume(
     if saved["algorithm"] != algorithm:
         raise ValueError(f"resume: {str(checkpoint)!r} is a {saved['algorithm']} run, not {algorithm}")
     saved_cfg = OmegaConf.create(saved["config"])
-    migrate(saved_cfg)
     frames = int(saved["counters"]["frames"])
     folder = run_dir
     if mode == "auto":
@@ -272,7 +269,6 @@ def resolve_run(
     explicit: set[str],
     resolve_fresh: Callable[[DictConfig], DictConfig],
     complete: Callable[[DictConfig], DictConfig],
-    migrate: Callable[[DictConfig], None] = lambda _cfg: None,
 ) -> DictConfig:
     """A recipe's final config: a fresh run's (``resolve_fresh``) or a checked resume's (``complete``d).
 
@@ -280,17 +276,17 @@ def resolve_run(
     ``complete`` fills and checks the checkpoint's config with this command line's keys applied.
     """
     mode = cfg.get("resume")
-    resumed = resolve_resume(cfg, algorithm, explicit, resolve_fresh, migrate)
+    resumed = resolve_resume(cfg, algorithm, explicit, resolve_fresh)
     if resumed is not None:
         return complete(resumed[0])
     cfg.resume = None
     fresh = resolve_fresh(cfg)
     if mode == "auto":
-        check_stopped_run(fresh, migrate)
+        check_stopped_run(fresh)
     return fresh
 
 
-def check_stopped_run(fresh: DictConfig, migrate: Callable[[DictConfig], None] = lambda _cfg: None) -> None:
+def check_stopped_run(fresh: DictConfig) -> None:
     """``resume=auto`` with no checkpoint: the run folder's ``config.yaml``, if any, must be the requested run's.
 
     A run killed before its first checkpoint (or with ``checkpoint.every=0``) leaves its logs and
@@ -304,7 +300,6 @@ def check_stopped_run(fresh: DictConfig, migrate: Callable[[DictConfig], None] =
     if not path.is_file():
         return
     saved = OmegaConf.load(path)
-    migrate(saved)
     differences = config_differences(saved, fresh)
     if differences["defining"]:
         raise ResumeMismatch(
