@@ -43,7 +43,11 @@ if all_done results/pointmaze_small; then
 fi
 # The per-seed tables (§3d, §4): every seed whose vanilla and LEAST runs are both finished.
 $PY results/maze_seeds.py results/pointmaze_small --write
-if [[ -d results/walker2d_td3 ]]; then $PY results/mujoco_seeds.py results/walker2d_td3 --write walker2d-seeds; fi
+if [[ -d results/walker2d_td3 ]]; then
+  $PY results/mujoco_seeds.py results/walker2d_td3 --write walker2d-seeds
+  # Walker2d's 2 x 2: the four arms over the seeds that have all four finished, and their curves
+  $PY results/walker2d_arms.py results/walker2d_td3 --write walker2d-arms --figure results/walker2d_td3/arms.png
+fi
 # The diagnosis run (maze-early: LEAST from 8k on a seed outside 0-4): its report and its sets' ratios.
 if [[ -d results/pointmaze_small_early ]] && all_done results/pointmaze_small_early; then
   report results/pointmaze_small_early

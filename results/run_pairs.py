@@ -26,17 +26,53 @@ from torchrl_least.training.diagnostics import STOP_STEPS_FILE, read_stop_steps 
 README = ROOT / "results" / "README.md"
 
 
-def finished_pairs(runs_dir: Path) -> list[tuple[Run, Run]]:
-    """``(vanilla, LEAST)`` of every seed under ``runs_dir`` whose two runs are both finished (``DONE``), by seed."""
-    by_seed: dict[int, dict[bool, Run]] = {}
+ARMS = ("vanilla", "least", "cuts", "noise")
+"""Walker2d's 2 × 2: neither, cuts and the noise schedule, cuts only (σ stays σ*), the noise schedule only (shadow)."""
+
+
+def arm(run: Run) -> str:
+    """Which of :data:`ARMS` ``run`` is, from its config.
+
+    Examples:
+        >>> from pathlib import Path
+        >>> def run(**config): return Run(Path("."), config, "td3", {}, "csv")
+        >>> arm(run(**{"least.enabled": False})), arm(run(**{"least.enabled": True, "noise.sigma_max": 0.3, "noise.sigma_min": 0.1}))
+        ('vanilla', 'least')
+        >>> arm(run(**{"least.enabled": True, "noise.sigma_max": 0.1, "noise.sigma_min": 0.1}))
+        'cuts'
+        >>> arm(run(**{"least.enabled": True, "least.noise_only": True, "noise.sigma_max": 0.3, "noise.sigma_min": 0.1}))
+        'noise'
+    """
+    if not run.least:
+        return "vanilla"
+    if run.config.get("least.noise_only", False):
+        return "noise"
+    if "noise.sigma_max" in run.config and run.config["noise.sigma_max"] == run.config.get("noise.sigma_min"):
+        return "cuts"
+    return "least"
+
+
+def finished_arms(runs_dir: Path) -> dict[int, dict[str, Run]]:
+    """``seed -> {arm: run}`` of every finished run (``DONE``) under ``runs_dir``, by seed."""
+    by_seed: dict[int, dict[str, Run]] = {}
     for run in find_runs(runs_dir)[0]:
         if not (run.path / "DONE").exists():
             continue
-        if run.least in by_seed.setdefault(run.seed, {}):
-            raise ValueError(f"two finished {'LEAST' if run.least else 'vanilla'} runs of seed {run.seed} "
-                             f"under {runs_dir}")
-        by_seed[run.seed][run.least] = run
-    return [(pair[False], pair[True]) for seed, pair in sorted(by_seed.items()) if set(pair) == {False, True}]
+        name = arm(run)
+        if name in by_seed.setdefault(run.seed, {}):
+            raise ValueError(f"two finished {name} runs of seed {run.seed} under {runs_dir}: "
+                             f"{by_seed[run.seed][name].path} and {run.path}")
+        by_seed[run.seed][name] = run
+    return dict(sorted(by_seed.items()))
+
+
+def finished_pairs(runs_dir: Path) -> list[tuple[Run, Run]]:
+    """``(vanilla, LEAST)`` of every seed under ``runs_dir`` whose two runs are both finished (``DONE``), by seed.
+
+    LEAST is the full arm (cuts and the noise schedule); the 2 × 2's other arms are left out.
+    """
+    return [(arms["vanilla"], arms["least"]) for arms in finished_arms(runs_dir).values()
+            if "vanilla" in arms and "least" in arms]
 
 
 def start_frame(run: Run) -> float:

@@ -188,12 +188,28 @@ def _matches(key: str, prefixes: Sequence[str]) -> bool:
     return any(key == prefix or key.startswith(f"{prefix}.") for prefix in prefixes)
 
 
+CUTS_ONLY_KEY = "least.cuts_only"
+"""Not a config key: a LEAST run whose ``noise.sigma_max`` is its ``noise.sigma_min`` (σ stays σ*) reads as cuts only."""
+
+
 def _relevant(run: Run) -> dict[str, Any]:
-    """The config keys that can make ``run`` a different experiment from another of its task."""
-    return {
+    """The config keys that can make ``run`` a different experiment from another of its task.
+
+    A LEAST run whose noise schedule is flat (``noise.sigma_max`` = ``noise.sigma_min``) gets
+    ``least.cuts_only: true`` in place of its ``noise.sigma_max``, and every other LEAST run
+    ``least.cuts_only: false``: the cuts-only arm then groups and reads as "cuts only", and the
+    full LEAST arm keeps its plain label.
+    """
+    relevant = {
         key: value for key, value in run.config.items()
         if not _matches(key, _NOT_GROUPED) and (run.least or not _matches(key, _LEAST_ONLY))
     }
+    if run.least:
+        cuts_only = "noise.sigma_max" in relevant and relevant["noise.sigma_max"] == run.config.get("noise.sigma_min")
+        relevant[CUTS_ONLY_KEY] = cuts_only
+        if cuts_only:
+            del relevant["noise.sigma_max"]
+    return relevant
 
 
 def _differing_keys(runs: Sequence[Run]) -> list[str]:
@@ -226,6 +242,8 @@ def _ablation_name(key: str, value: Any) -> str | None:
     """How an ablation value reads in a label (``None``: the paper's default, not shown)."""
     if key == "preset" and value == "droq":
         return None  # the label's algorithm says DroQ
+    if key in ("least.noise_only", CUTS_ONLY_KEY):
+        return (key.removeprefix("least.").replace("_", " ")) if value else None
     if key == "least.use_td_weight":
         return None if value else "Q-only"
     if key == "least.statistic":
