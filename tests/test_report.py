@@ -196,6 +196,26 @@ def test_runs_of_the_first_version_read_as_the_column_clip_ablation(tmp_path):
     labels = sorted(group.label for group in group_runs(runs))
     assert labels == ["SAC+LEAST", "SAC+LEAST (column clip)"]
 
+def test_the_two_by_two_arms_group_apart_and_read_as_what_acts(tmp_path):
+    """Walker2d's arms: TD3, TD3+LEAST, cuts only (sigma_max = sigma_min) and noise only, each vs TD3."""
+    arms = {"vanilla": ["least.enabled=false"], "least": [], "cuts": ["noise.sigma_max=0.1"],
+            "noise": ["least.noise_only=true"]}
+    for name, extra in arms.items():
+        folder = tmp_path / f"{name}_seed0"
+        overrides = ["env.name=Hopper-v5", "seed=0", f"logger.log_dir={folder}", *extra]
+        cfg = resolve_config(compose("td3", overrides), "td3", overrides=overrides)
+        folder.mkdir()
+        OmegaConf.save(cfg, folder / "config.yaml")
+        logger = get_logger("csv", logger_name=str(folder), experiment_name=cfg.logger.exp_name)
+        logger.log_metrics({"eval/episode_return": 1.0}, step=1000)
+    runs, _ = find_runs(tmp_path)
+    groups = group_runs(runs)
+    assert sorted(g.label for g in groups) == ["TD3", "TD3+LEAST", "TD3+LEAST (cuts only)", "TD3+LEAST (noise only)"]
+    assert all(vanilla_of(g, groups).label == "TD3" for g in groups if g.least)
+    run_pairs = _load_results_script("run_pairs")
+    assert {run.path.name: run_pairs.arm(run) for run in runs} == {f"{name}_seed0": name for name in arms}
+
+
 def test_report_fails_clearly_without_runs(tmp_path):
     from torchrl_least.report import main
 
