@@ -154,8 +154,8 @@ def recipe_command(algorithm: str, least: bool, args: argparse.Namespace, log_di
         "checkpoint.every=0",
         f"hydra.run.dir={log_dir / 'hydra'}",
     ]
-    if threads is not None:
-        overrides.append(f"num_threads={threads}")
+    # always given: "torch's default" must mean torch's, whatever the recipe's own default
+    overrides.append(f"num_threads={threads if threads is not None else 'null'}")
     return [sys.executable, str(RECIPES / f"{algorithm}_least.py"), *overrides]
 
 

@@ -17,7 +17,9 @@ from torchrl_least.training import resolve_config
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+import droq_fused  # noqa: E402
 import plain_loop  # noqa: E402
+import threads  # noqa: E402
 import throughput  # noqa: E402
 import update_device_check  # noqa: E402
 
@@ -110,6 +112,33 @@ def test_throughput_table_gives_ours_over_the_plain_loop_and_sb3(monkeypatch, ca
     assert rows["ours SAC"][2:4] == ["1.20", "2.40"]  # × plain loop, × SB3
     assert rows["ours SAC + LEAST"][2:5] == ["1.14", "2.28", "0.950"]  # and LEAST on / off
     assert set(rows) == {"ours SAC", "ours SAC + LEAST", "plain loop SAC", "SB3 SAC"}
+
+
+@pytest.mark.parametrize("choice", list(threads.CHOICES))
+def test_thread_choices_are_valid_recipe_configs(tmp_path, choice):
+    """threads.py's choices: 1 thread, or torch's default (null) whatever the recipe's own default."""
+    args = threads.parse_args(["--choices", choice])
+    count, env = threads.CHOICES[choice]
+    command = throughput.recipe_command(args.algorithm, False, args, tmp_path / "run", threads=count)
+    overrides = [item for item in command[2:] if not item.startswith("hydra.")]
+    with hydra.initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base=None):
+        cfg = hydra.compose(args.algorithm, overrides=overrides)
+    assert resolve_config(cfg, args.algorithm, overrides=overrides).num_threads == count
+    assert env == ({"OMP_WAIT_POLICY": "PASSIVE"} if choice == "all-passive" else {})
+    with pytest.raises(SystemExit):
+        threads.parse_args(["--timeout", "0"])
+
+
+def test_droq_fused_commands_compare_the_two_update_paths(tmp_path):
+    args = droq_fused.parse_args([])
+    for path, value in droq_fused.PATHS.items():
+        overrides = droq_fused.command(value, args, tmp_path / "run")[2:]
+        with hydra.initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base=None):
+            cfg = resolve_config(hydra.compose("sac", overrides=overrides), "sac", overrides=overrides)
+        assert cfg.preset == "droq" and cfg.optim.utd_ratio == 20 and cfg.network.critic_dropout == 0.01
+        assert cfg.optim.fused_loss is (value == "true") and cfg.least.enabled is False, path
+    with pytest.raises(SystemExit):
+        droq_fused.parse_args(["--train-frames", "70", "--frames-per-batch", "50"])
 
 
 def test_throughput_rejects_bad_arguments():
