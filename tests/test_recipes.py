@@ -839,3 +839,24 @@ def test_a_start_that_crashes_while_building_leaves_the_folder_as_it_was(tmp_pat
     assert proc.returncode != 0 and "building the collector" in proc.stdout, proc.stderr[-3000:]
     assert "could not be built" in proc.stderr  # Hydra reports the error, its traceback kept
     assert _folder_digest(log_dir) == before
+
+
+def test_state_recipes_default_to_one_thread_and_drqv2_to_torchs():
+    """A core held by another process must not stall the update (README, "Threads"): one thread by default."""
+    import torch
+
+    from torchrl_least.training import set_num_threads
+
+    for algorithm in ("td3", "sac", "redq"):
+        assert resolve(algorithm).num_threads == 1, algorithm
+        assert resolve(algorithm, "num_threads=null").num_threads is None
+    with hydra.initialize_config_dir(config_dir=str(CONFIG_DIR), version_base=None):
+        assert hydra.compose(config_name="drq").num_threads is None
+    before = torch.get_num_threads()
+    try:
+        set_num_threads(1)
+        assert torch.get_num_threads() == 1
+        set_num_threads(None)  # null keeps what torch has
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)

@@ -99,12 +99,12 @@ def test_an_explicit_resume_compares_only_the_keys_given(run_dir):
 def test_budget_logging_and_resources_may_differ(run_dir, caplog):
     with caplog.at_level("INFO", logger="torchrl_least.training"):
         resumed = resolve("sac", *[a for a in ARGS if "total_frames" not in a], "collector.total_frames=3000",
-                          "logger.backend=none", "checkpoint.every=500", "num_threads=1", f"logger.log_dir={run_dir}")
+                          "logger.backend=none", "checkpoint.every=500", "num_threads=2", f"logger.log_dir={run_dir}")
     assert resumed.collector.total_frames == 3000 and resumed.logger.backend == "none"
-    assert resumed.checkpoint.every == 500 and resumed.num_threads == 1
+    assert resumed.checkpoint.every == 500 and resumed.num_threads == 2
     assert "2000 → 3000: extending the run" in caplog.text
     assert "logger.backend: 'csv' → 'none'" in caplog.text
-    assert "num_threads: None → 1" in caplog.text and "last bits" in caplog.text
+    assert "num_threads: 1 → 2" in caplog.text and "last bits" in caplog.text
 
 
 def test_only_the_same_config_of_a_finished_run_is_already_finished(tmp_path):

@@ -19,7 +19,7 @@ least:
 
 seed: 0                          # seeds torch, numpy, random and the envs
 device: cpu                      # networks, losses and sampled batches (cpu, cuda, cuda:1, ...); envs step on the CPU
-num_threads: null                # torch CPU threads for this run; null: one per core (two runs side by side: 1 each)
+num_threads: 1                   # torch CPU threads; 1: another busy process cannot stall the update (benchmarks/threads.py); null: one per core
 preset: sota                     # backbone settings: sota (TorchRL SOTA recipe) or paper (Table tab.4)
 resume: auto                     # auto: continue the run folder's run if it holds a checkpoint (a restarted or
                                  # requeued job), else start; a run's log_dir or a checkpoint file; null: always start afresh

@@ -79,8 +79,10 @@ costs) the same with and without LEAST.
 def set_num_threads(num_threads: int | None) -> None:
     """Caps torch's intra-op CPU threads (``num_threads``); ``None`` keeps torch's default (one per core).
 
-    Two runs side by side on a small machine go faster with one thread each than with
-    oversubscribed cores (``benchmarks/throughput.py --parallel`` measures it).
+    The state recipes default to one thread: with more, the update's threads wait for each
+    other after every parallel op, so one core held by another process slows the whole run
+    (``benchmarks/threads.py`` measures it), and two runs side by side go faster with one thread
+    each than with oversubscribed cores (``benchmarks/throughput.py --multirun``).
     """
     if num_threads is not None:
         torch.set_num_threads(int(num_threads))
