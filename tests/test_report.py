@@ -216,6 +216,33 @@ def test_the_two_by_two_arms_group_apart_and_read_as_what_acts(tmp_path):
     assert {run.path.name: run_pairs.arm(run) for run in runs} == {f"{name}_seed0": name for name in arms}
 
 
+def test_the_four_arms_table_reads_scores_cuts_and_noise_per_arm(tmp_path):
+    """results/walker2d_arms.py on seed 3's committed TD3 and TD3+LEAST, copied as the two other arms."""
+    import shutil
+
+    committed = ROOT / "results" / "walker2d_td3"
+    skip = shutil.ignore_patterns("checkpoints")
+    shutil.copytree(committed / "vanilla_seed3", tmp_path / "vanilla_seed3", ignore=skip)
+    for name in ("least", "cuts", "noise"):
+        shutil.copytree(committed / "least_seed3", tmp_path / f"{name}_seed3", ignore=skip)
+    for name, old, new in (("cuts", "sigma_max: 0.3", "sigma_max: 0.1"), ("noise", "noise_only: false", "noise_only: true")):
+        config = tmp_path / f"{name}_seed3" / "config.yaml"
+        assert old in config.read_text()
+        config.write_text(config.read_text().replace(old, new))
+    arms = _load_results_script("walker2d_arms")
+    (tmp_path / "missing_arms").mkdir()
+    assert arms.table(tmp_path / "missing_arms") == "No seed has its four arms finished yet."
+    rows = {row[0]: row for row in arms.arm_rows(arms.complete_seeds(tmp_path))}
+    assert list(rows) == ["TD3", "TD3+LEAST", "cuts only", "noise only"]
+    # the verdict's score: (971 + 768 + 1,650) / 3 against (608 + 651 + 920) / 3, normalized
+    assert rows["TD3"][3] == "0.246 [0.246, 0.246]" and rows["TD3+LEAST"][3] == "0.158 [0.158, 0.158]"
+    assert rows["TD3+LEAST"][4] == "0.00 [0.00, 0.00]" and rows["TD3"][4] == "—"
+    assert rows["TD3+LEAST"][6] == "51.2 %"  # 619 of the 1,208 episodes that ended once active
+    assert rows["TD3"][8] == "0.100" and rows["TD3+LEAST"][8] == "0.158"  # σ once active
+    assert rows["TD3"][9] == "212" and rows["TD3+LEAST"][9] == "166"  # steps per training episode
+    assert arms.plot_arms(tmp_path, tmp_path / "arms.png").stat().st_size > 0
+
+
 def test_report_fails_clearly_without_runs(tmp_path):
     from torchrl_least.report import main
 
