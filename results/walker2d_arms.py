@@ -110,11 +110,36 @@ def arm_rows(seeds: dict[int, dict[str, run_pairs.Run]]) -> list[list[str]]:
     return rows
 
 
+def shared_evaluations(arms: dict[str, run_pairs.Run]) -> tuple[int, float]:
+    """How many first evaluations a seed's four arms logged alike, and the frame of the last of them.
+
+    Within a seed the arms are one run until LEAST's start, so they must agree at least that far.
+    """
+    curves = [arms[name].scalars["eval/episode_return"] for name in run_pairs.ARMS]
+    length = min(len(curve) for curve in curves)
+    same = 0
+    while same < length and all(np.array_equal(curve[same], curves[0][same]) for curve in curves[1:]):
+        same += 1
+    return same, float(curves[0][same - 1, 0]) if same else math.nan
+
+
+def pairing_text(seeds: dict[int, dict[str, run_pairs.Run]]) -> str:
+    """One sentence per seed: the evaluations its arms share, against LEAST's start."""
+    lines = []
+    for seed, arms in seeds.items():
+        same, last = shared_evaluations(arms)
+        start = run_pairs.start_frame(arms["least"])
+        verdict_text = "as they must" if last >= start else f"**they part before LEAST's start ({start:,.0f})**"
+        lines.append(f"Seed {seed}: the four arms logged the same {same} evaluations, through {last:,.0f} frames, "
+                     f"{verdict_text}.")
+    return "\n".join(lines)
+
+
 def table(runs_dir: Path) -> str:
     seeds = complete_seeds(runs_dir)
     if not seeds:
         return "No seed has its four arms finished yet."
-    return "\n".join(markdown_table(HEADER, arm_rows(seeds)))
+    return "\n".join(markdown_table(HEADER, arm_rows(seeds))) + "\n\n" + pairing_text(seeds)
 
 
 def plot_arms(runs_dir: Path, out_path: Path) -> Path | None:

@@ -241,6 +241,9 @@ def test_the_four_arms_table_reads_scores_cuts_and_noise_per_arm(tmp_path):
     assert rows["TD3"][8] == "0.100" and rows["TD3+LEAST"][8] == "0.158"  # σ once active
     assert rows["TD3"][9] == "212" and rows["TD3+LEAST"][9] == "166"  # steps per training episode
     assert arms.plot_arms(tmp_path, tmp_path / "arms.png").stat().st_size > 0
+    # the copies agree to the end but TD3 parts at 120k: the four share the evaluations through 100k
+    assert "Seed 3: the four arms logged the same 5 evaluations, through 100,000 frames, as they must." in arms.table(
+        tmp_path)
 
 
 def test_report_fails_clearly_without_runs(tmp_path):
