@@ -37,7 +37,7 @@ import verdict  # noqa: E402
 
 from torchrl_least.analysis import iqm_interval, probability_of_improvement  # noqa: E402
 from torchrl_least.analysis.plots import get_pyplot, save_figure  # noqa: E402
-from torchrl_least.report.cuts import mean_after  # noqa: E402
+from torchrl_least.report.cuts import cut_share, mean_after  # noqa: E402
 from torchrl_least.report.runs import final_score  # noqa: E402
 from torchrl_least.report.tables import table as markdown_table  # noqa: E402
 from torchrl_least.training.episode_log import read_train_episodes  # noqa: E402
@@ -53,16 +53,6 @@ HEADER = ("arm", "what acts", "seeds", "score IQM [95 % CI]", "P(arm > TD3) [95 
 def complete_seeds(runs_dir: Path) -> dict[int, dict[str, run_pairs.Run]]:
     """``seed -> {arm: run}`` for the seeds whose four arms are all finished."""
     return {seed: arms for seed, arms in run_pairs.finished_arms(runs_dir).items() if set(arms) == set(run_pairs.ARMS)}
-
-
-def counter_share(run, counter: str, start: float) -> float:
-    """``counter``'s growth over ``least/episodes``' growth after ``start``: a share of the episodes that ended."""
-    counts, episodes = run.scalars.get(counter), run.scalars.get("least/episodes")
-    if counts is None or episodes is None or not len(counts) or not len(episodes):
-        return math.nan
-    at_start = [np.interp(start, values[:, 0], values[:, 1], left=0.0) for values in (counts, episodes)]
-    ended = episodes[-1, 1] - at_start[1]
-    return float((counts[-1, 1] - at_start[0]) / ended) if ended > 0 else math.nan
 
 
 def episode_length_after(run, start: float) -> float:
@@ -97,7 +87,7 @@ def arm_rows(seeds: dict[int, dict[str, run_pairs.Run]]) -> list[list[str]]:
             p = probability_of_improvement(scores[name], scores["vanilla"])
             improvement = f"{p.probability:.2f} [{p.low:.2f}, {p.high:.2f}]"
             counter = "least/num_would_cut" if name == "noise" else "least/num_cuts"
-            shares = [counter_share(run, counter, run_pairs.start_frame(run)) for run in runs.values()]
+            shares = [cut_share(run, counter) for run in runs.values()]
             cut = run_pairs.percent(float(np.nanmean(shares)) if not all(map(math.isnan, shares)) else math.nan, 1)
             beta = _mean([mean_after(run, "least/stop_rate", run_pairs.start_frame(run)) for run in runs.values()])
             sigma = _mean([mean_after(run, "train/sigma", run_pairs.start_frame(run)) for run in runs.values()])

@@ -114,13 +114,14 @@ def active_frame(run: Run) -> float:
     return float(value) if isinstance(value, (int, float)) else 0.0
 
 
-def cut_share(run: Run) -> float:
+def cut_share(run: Run, counter: str = "least/num_cuts") -> float:
     """The share of ``run``'s training episodes that ended after :func:`active_frame` that LEAST cut.
 
-    From the transform's own counters (``least/num_cuts``, ``least/episodes``) at the active
-    frame and at the end; NaN where the run logged neither or no episode ended after it.
+    From the transform's own counters (``counter``, ``least/episodes``) at the active frame and
+    at the end; NaN where the run logged neither or no episode ended after it. A shadow run's
+    would-cuts: ``counter="least/num_would_cut"``.
     """
-    cuts, episodes = run.scalars.get("least/num_cuts"), run.scalars.get("least/episodes")
+    cuts, episodes = run.scalars.get(counter), run.scalars.get("least/episodes")
     if cuts is None or episodes is None or not len(cuts) or not len(episodes):
         return math.nan
     start = active_frame(run)
