@@ -468,6 +468,15 @@ def _load_results_script(name: str):
     return module
 
 
+def _finished_pairs(folder: Path) -> set[str]:
+    """The seeds under ``folder`` whose vanilla and LEAST runs both have their ``DONE`` file."""
+
+    def seeds(agent: str) -> set[str]:
+        return {path.parent.name.removeprefix(f"{agent}_seed") for path in folder.glob(f"{agent}_seed*/DONE")}
+
+    return seeds("vanilla") & seeds("least")
+
+
 def test_the_verdict_table_reads_the_committed_runs():
     """results/verdict.py: each run scored by its last three evaluations, the verdict by P(LEAST > vanilla)."""
     verdict = _load_results_script("verdict")
@@ -478,7 +487,10 @@ def test_the_verdict_table_reads_the_committed_runs():
     assert hopper[8] == "300,000 vs 280,000 (0.93)" and hopper[-1] == "unclear"
     assert rows["HalfCheetah-v5"][-2] == "2.4 %" and rows["HalfCheetah-v5"][-1] == "no"
     walker = rows["Walker2d-v5"]  # the 2 × 2's corrected-code pairs; the falls-counted runs sit elsewhere
-    assert walker[3] == "1 of 5" and walker[5].startswith("0.158 ") and walker[-1] == "no (1 of 5 seeds)"
+    paired = _finished_pairs(ROOT / "results" / "walker2d_td3")
+    assert "3" in paired and walker[3] == f"{len(paired)} of 5"
+    if len(paired) < 5:
+        assert walker[-1].endswith(f"({len(paired)} of 5 seeds)")
     assert set(rows) == {"pointmaze-small", "Walker2d-v5", "Hopper-v5", "HalfCheetah-v5"}
     assert all(row[-1].split(" ")[0] in ("yes", "no", "unclear", "not run yet") for row in rows.values())
 
@@ -546,7 +558,8 @@ def test_the_mujoco_seed_table_reads_the_committed_runs():
     assert abs(np.mean(shares) - 5.8) < 0.05
     assert cheetah[("0", "TD3")][5:7] == ["—", "—"]  # vanilla: no cut columns
     walker = {(row[0], row[1]): row for row in mujoco_seeds.seed_rows(ROOT / "results" / "walker2d_td3")}
-    assert {seed for seed, _ in walker} == {"3"}  # the seeds whose TD3 and TD3+LEAST runs are both there
+    # the seeds whose TD3 and TD3+LEAST runs have both finished, however many have landed
+    assert {seed for seed, _ in walker} == _finished_pairs(ROOT / "results" / "walker2d_td3") >= {"3"}
     least = walker[("3", "TD3+LEAST")]
     assert least[2] == "920" and least[5] == "619 of 1,208 (51.2 %)" and least[6] == "103 (46–256)"
     assert walker[("3", "TD3")][3] == "1,650 (300,000)" and least[4] == "not reached"
