@@ -85,7 +85,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         parser.error("--num-envs must be >= 1 and divide --frames-per-batch")
     if args.warmup_frames % args.frames_per_batch:
         parser.error("--warmup-frames must be a multiple of --frames-per-batch")
+    if args.warmup_frames < args.num_envs * EPISODE_LENGTH:
+        # LEAST starts once its reflection set holds warm-up episodes: with fewer frames than one
+        # episode per env, none finishes and a "LEAST on" run would time an inactive LEAST.
+        parser.error(f"--warmup-frames must be >= --num-envs x {EPISODE_LENGTH} (one finished episode per env), "
+                     f"got {args.warmup_frames} for {args.num_envs} envs")
     return args
+
+
+def warmup_episodes(args: argparse.Namespace) -> int:
+    """How many episodes the warm-up finishes: what LEAST's reflection set must hold before it starts."""
+    num_envs = getattr(args, "num_envs", 1)
+    return num_envs * (args.warmup_frames // num_envs // EPISODE_LENGTH)
 
 
 def setup_sb3() -> None:
@@ -146,7 +157,7 @@ def recipe_command(algorithm: str, least: bool, args: argparse.Namespace, log_di
         f"optim.precision={precision}",
         f"least.enabled={str(least).lower()}",
         f"least.start_frames={args.warmup_frames}",
-        f"least.init_episodes={max(1, args.warmup_frames // EPISODE_LENGTH)}",
+        f"least.init_episodes={max(1, warmup_episodes(args))}",
         "logger.backend=csv",
         f"logger.log_dir={log_dir}",
         "logger.eval_every=0",
@@ -159,12 +170,23 @@ def recipe_command(algorithm: str, least: bool, args: argparse.Namespace, log_di
     return [sys.executable, str(RECIPES / f"{algorithm}_least.py"), *overrides]
 
 
-def _recipe_fps(log_dir: Path, name: str) -> float:
-    files = list(log_dir.glob("*/scalars/time/training_fps.csv"))
+def _last_scalar(log_dir: Path, key: str, name: str) -> float:
+    files = list(log_dir.glob(f"*/scalars/{key}.csv"))
     if not files:
-        raise RuntimeError(f"{name} logged no time/training_fps under {log_dir}")
+        raise RuntimeError(f"{name} logged no {key} under {log_dir}")
     with open(files[0]) as file:
         return float(list(csv.reader(file))[-1][1])
+
+
+def _recipe_fps(log_dir: Path, name: str) -> float:
+    return _last_scalar(log_dir, "time/training_fps", name)
+
+
+def check_least_active(log_dir: Path, name: str) -> None:
+    """Fails a "LEAST on" run whose LEAST never became active: it would time LEAST off under LEAST's name."""
+    if _last_scalar(log_dir, "least/active", name) != 1.0:
+        raise RuntimeError(f"{name}: LEAST was not active at the end of the run (least/active != 1), so its "
+                           "frames/s are not LEAST's; give more --warmup-frames")
 
 
 def run_recipe(algorithm: str, least: bool, args: argparse.Namespace, workdir: Path, precision: str = "fp32") -> Run:
@@ -173,6 +195,8 @@ def run_recipe(algorithm: str, least: bool, args: argparse.Namespace, workdir: P
     command = recipe_command(algorithm, least, args, log_dir, threads=args.threads, precision=precision)
     proc = _spawn(command, workdir, args.threads)
     _, peak = _wait(proc, name)
+    if least:
+        check_least_active(log_dir, name)
     return Run(_recipe_fps(log_dir, name), peak)
 
 

@@ -146,6 +146,29 @@ def test_throughput_rejects_bad_arguments():
         throughput.parse_args(["--repeats", "0"])
     with pytest.raises(SystemExit):
         throughput.parse_args(["--train-frames", "300", "--frames-per-batch", "200"])
+    # 8 envs share 1,000 warm-up frames: no env finishes an episode, LEAST could never start
+    with pytest.raises(SystemExit):
+        throughput.parse_args(["--num-envs", "8", "--warmup-frames", "1000"])
+
+
+def test_throughput_gives_least_the_warm_up_episodes_that_finish():
+    """At 8 envs, 8,000 warm-up frames finish 8 episodes (one per env): LEAST starts on those."""
+    args = throughput.parse_args(["--num-envs", "8", "--warmup-frames", "8000"])
+    assert throughput.warmup_episodes(args) == 8
+    assert "least.init_episodes=8" in throughput.recipe_command("sac", True, args, Path("run"))
+    assert throughput.warmup_episodes(throughput.parse_args(["--warmup-frames", "2000"])) == 2
+
+
+def test_throughput_fails_a_least_run_whose_least_never_started(tmp_path):
+    scalars = tmp_path / "run" / "scalars" / "least"
+    scalars.mkdir(parents=True)
+    (scalars / "active.csv").write_text("1000,0.0\n2000,0.0\n")
+    with pytest.raises(RuntimeError, match="LEAST was not active"):
+        throughput.check_least_active(tmp_path, "sac (LEAST on)")
+    (scalars / "active.csv").write_text("1000,0.0\n2000,1.0\n")
+    throughput.check_least_active(tmp_path, "sac (LEAST on)")
+    with pytest.raises(RuntimeError, match="logged no least/active"):
+        throughput.check_least_active(tmp_path / "elsewhere", "sac (LEAST on)")
 
 
 @pytest.mark.parametrize("algorithm", ["td3", "sac", "redq"])
