@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --upgrade pip
 	# torch first and pinned: a bare requirement can pull a multi-GB CUDA build.
 	$(PY) -m pip install torch==2.13.0
-	$(PY) -m pip install -e ".[test,sweep]"
+	$(PY) -m pip install -e ".[test,sweep,bench]"
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -23,6 +23,7 @@ import argparse
 import copy
 import json
 import math
+import sys
 import time
 
 import gymnasium as gym
@@ -159,8 +160,14 @@ class SAC:
 
 
 def train(algorithm: str, env_name: str, warmup_frames: int, train_frames: int, seed: int,
-          capacity: int = 1_000_000) -> dict[str, float]:
-    """Runs the loop; returns its training-phase frames/s and mean recent critic loss."""
+          capacity: int = 1_000_000, progress_every: int = 0) -> dict[str, float]:
+    """Runs the loop; returns its training-phase frames/s and mean recent critic loss.
+
+    ``progress_every`` > 0 prints ``[plain_loop] frames N`` on stderr every that many frames: the
+    progress ``benchmarks/breakdown.py`` reads to start its profiler after the warm-up.
+    """
+    if progress_every < 0:
+        raise ValueError(f"progress_every must be >= 0, got {progress_every}")
     if warmup_frames < BATCH:
         raise ValueError(f"warmup_frames must be >= the batch size {BATCH}, got {warmup_frames}")
     if train_frames < 1:
@@ -188,6 +195,8 @@ def train(algorithm: str, env_name: str, warmup_frames: int, train_frames: int, 
         obs = env.reset()[0] if terminated or truncated else next_obs
         if frame >= warmup_frames:
             losses.append(agent.update(*replay.sample()))
+        if progress_every and (frame + 1) % progress_every == 0:
+            print(f"[plain_loop] frames {frame + 1}", file=sys.stderr, flush=True)
     seconds = time.perf_counter() - start
     return {"training_fps": train_frames / seconds, "critic_loss": float(np.mean(losses[-100:])),
             "threads": torch.get_num_threads()}
@@ -201,10 +210,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--train-frames", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=None, help="torch threads; default: torch's own")
+    parser.add_argument("--progress-every", type=int, default=0,
+                        help="print '[plain_loop] frames N' on stderr every N frames (0: never)")
     args = parser.parse_args(argv)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
-    print(json.dumps(train(args.algorithm, args.env, args.warmup_frames, args.train_frames, args.seed)))
+    result = train(args.algorithm, args.env, args.warmup_frames, args.train_frames, args.seed,
+                   progress_every=args.progress_every)
+    print(json.dumps(result))
 
 
 if __name__ == "__main__":

@@ -222,10 +222,21 @@ RUNNERS = {"sb3": run_sb3, "plain": run_plain}
 LABELS = {"sb3": "SB3", "plain": "plain loop"}
 
 
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), or the platform's processor string elsewhere."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
 def machine() -> str:
     import torch
 
-    return (f"{platform.machine()} {os.cpu_count()} cores, {platform.python_implementation()} "
+    return (f"{cpu_model()}, {platform.machine()} {os.cpu_count()} cores, {platform.python_implementation()} "
             f"{platform.python_version()}, torch {torch.__version__}, {time.strftime('%Y-%m-%d')}")
 
 
