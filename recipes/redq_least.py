@@ -26,7 +26,6 @@ from torchrl.objectives import REDQLoss, SoftUpdate, group_optimizers
 
 from torchrl_least.training import (
     OBSERVATION_KEY,
-    REPLAY_EXCLUDED_KEYS,
     BatchMetrics,
     ForeachSoftUpdate,
     LeastRunFiles,
@@ -54,6 +53,7 @@ from torchrl_least.training import (
     make_tanh_normal_actor,
     maybe_compile,
     next_multiple,
+    replay_keys,
     seed_everything,
     set_num_threads,
     start_run,
@@ -139,6 +139,7 @@ def main(cfg: DictConfig) -> None:
     noise = make_noise(cfg, action_spec, device)
     policy = TensorDictSequential(actor, noise)
     replay_buffer = make_replay_buffer(cfg)
+    stored_keys = replay_keys(loss_module)  # what the loss reads; the rest of a batch stays out of the replay
 
     # Checkpoints hold every stateful part; a resumed run restores them all (RNG states last).
     parts = {
@@ -180,7 +181,7 @@ def main(cfg: DictConfig) -> None:
         snapshots.update(batch, counters.frames)
         least_files.update(counters.frames)
         episode_log.update(batch, counters.frames)
-        replay_buffer.extend(batch.reshape(-1).exclude(*REPLAY_EXCLUDED_KEYS))
+        replay_buffer.extend(batch.reshape(-1).select(*stored_keys))
 
         trained = counters.frames >= cfg.collector.init_random_frames
         if trained:

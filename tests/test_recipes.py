@@ -213,6 +213,9 @@ def test_td3_smoke_logs_cuts_eval_checkpoints_and_resumes(tmp_path):
     assert final["state_dicts"]["optimizer_critic"]["state"] and final["state_dicts"]["optimizer_actor"]["state"]
     assert least_state(saved[-1])["frames_seen"] == 1000
     assert final["replay_buffer"]["_storage"]["_len"] == 1000
+    # the replay holds what TD3's loss reads, nothing of the episode counters, the collector or LEAST
+    assert set(final["replay_buffer"]["_storage"]["_storage"]) == {
+        "observation", "action", "next.observation", "next.reward", "next.done", "next.terminated"}
 
     # Resume a copy of the run folder and extend it: LEAST continues from its saved state, in the
     # copy (its saved config names the original folder, which stays as it was).
@@ -595,6 +598,38 @@ def test_eval_env_is_built_without_least():
 
 
 # -- checkpoints --------------------------------------------------------------------------------
+def test_the_replay_buffer_stores_only_what_the_loss_reads():
+    from tensordict import TensorDict
+    from tensordict.nn import TensorDictModule, TensorDictSequential
+    from torchrl.data import Bounded
+    from torchrl.modules import MLP, TanhModule, ValueOperator
+    from torchrl.objectives import TD3Loss
+
+    from torchrl_least import LEAST_KEYS
+    from torchrl_least.training import replay_keys
+
+    spec = Bounded(-1, 1, (2,))
+    actor = TensorDictSequential(TensorDictModule(MLP(in_features=3, out_features=2, num_cells=[4]), ["observation"],
+                                                  ["param"]), TanhModule(["param"], ["action"], spec=spec))
+    critic = ValueOperator(MLP(in_features=5, out_features=1, num_cells=[4]), in_keys=["observation", "action"])
+    keys = replay_keys(TD3Loss(actor, critic, action_spec=spec))
+    assert set(keys) == {"observation", "action", ("next", "observation"), ("next", "reward"), ("next", "done"),
+                         ("next", "terminated")}
+    batch = TensorDict({"observation": torch.zeros(4, 3), "action": torch.zeros(4, 2), "param": torch.zeros(4, 2),
+                        "step_count": torch.zeros(4, 1), LEAST_KEYS.q: torch.zeros(4, 1),
+                        "next": {"observation": torch.zeros(4, 3), "reward": torch.zeros(4, 1),
+                                 "done": torch.zeros(4, 1, dtype=torch.bool),
+                                 "terminated": torch.zeros(4, 1, dtype=torch.bool), LEAST_KEYS.q: torch.zeros(4, 1)}},
+                       [4])
+    assert set(batch.select(*keys).keys(True, True)) == set(keys)
+
+    class ReadsNothing(torch.nn.Module):
+        in_keys: list = []
+
+    with pytest.raises(ValueError, match="ReadsNothing reads no in_keys"):
+        replay_keys(ReadsNothing())
+
+
 def test_a_checkpoint_holds_only_the_stored_rows_of_the_replay_buffer(tmp_path):
     """Its size grows with the frames, not with the capacity, and the restored buffer is the same buffer."""
     from tensordict import TensorDict

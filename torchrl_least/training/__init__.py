@@ -16,7 +16,6 @@ from torchrl_least.training.batch_metrics import (
 from torchrl_least.training.builders import (
     ACTIVATIONS,
     OBSERVATION_KEY,
-    REPLAY_EXCLUDED_KEYS,
     env_seed,
     make_base_env,
     make_collector,
@@ -27,6 +26,7 @@ from torchrl_least.training.builders import (
     make_noise,
     make_replay_buffer,
     make_tanh_normal_actor,
+    replay_keys,
     seed_everything,
     set_num_threads,
 )
@@ -95,7 +95,6 @@ __all__ = [
     "read_stop_steps",
     "OBSERVATION_KEY",
     "PAPER_BUDGET",
-    "REPLAY_EXCLUDED_KEYS",
     "TRAIN_EPISODES_FILE",
     "TrainingEpisodeLog",
     "read_train_episodes",
@@ -132,6 +131,7 @@ __all__ = [
     "make_logger",
     "make_noise",
     "make_replay_buffer",
+    "replay_keys",
     "make_replay_snapshot",
     "make_tanh_normal_actor",
     "maybe_compile",

@@ -14,6 +14,7 @@ import random
 import numpy as np
 import torch
 from omegaconf import DictConfig
+from tensordict import NestedKey
 from tensordict.nn import InteractionType, NormalParamExtractor, TensorDictModule
 from torch import nn
 from torchrl.collectors import Collector
@@ -35,13 +36,12 @@ from torchrl.envs import (
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import LossModule
 
-from torchrl_least import LEAST, LEAST_KEYS, AdaptiveGaussianNoise, LEASTValueHook
+from torchrl_least import LEAST, AdaptiveGaussianNoise, LEASTValueHook
 from torchrl_least.training.presets import task_preset
 
 __all__ = [
     "ACTIVATIONS",
     "OBSERVATION_KEY",
-    "REPLAY_EXCLUDED_KEYS",
     "env_seed",
     "make_base_env",
     "make_collector",
@@ -51,6 +51,7 @@ __all__ = [
     "make_least",
     "make_noise",
     "make_replay_buffer",
+    "replay_keys",
     "make_tanh_normal_actor",
     "seed_everything",
     "set_num_threads",
@@ -66,14 +67,6 @@ OBSERVATION_KEY = "observation"
 
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "leaky_relu": nn.LeakyReLU, "elu": nn.ELU}
 """``network.activation`` choices."""
-
-REPLAY_EXCLUDED_KEYS = (LEAST_KEYS.q[0], ("next", LEAST_KEYS.q[0]))
-"""Batch entries the replay buffer does not store: LEAST's per-step diagnostics.
-
-No loss reads them, and leaving them out keeps the replay storage (its memory and its copy
-costs) the same with and without LEAST.
-"""
-
 
 # -- seeding ------------------------------------------------------------------------------------
 def set_num_threads(num_threads: int | None) -> None:
@@ -331,6 +324,20 @@ def make_collector(cfg: DictConfig, env: EnvBase, policy, frames_done: int = 0) 
         reset_at_each_iter=False,
     )
     return collector
+
+
+def replay_keys(loss_module: LossModule) -> tuple[NestedKey, ...]:
+    """The batch entries the replay buffer stores: the ones the loss reads (its ``in_keys``).
+
+    Everything else a batch carries (episode returns and step counts, the collector's trajectory
+    ids, LEAST's per-step diagnostics) is read from the batch itself, never from the replay.
+    Storing it would cost memory and one gather per entry at every sample: 17 entries instead of
+    TD3's 6 made a sample about twice as slow. The sampled indices, and so training, are the same.
+    """
+    keys = tuple(dict.fromkeys(loss_module.in_keys))  # ordered, without repeats
+    if not keys:
+        raise ValueError(f"{type(loss_module).__name__} reads no in_keys: nothing to store in the replay buffer")
+    return keys
 
 
 def make_replay_buffer(cfg: DictConfig) -> ReplayBuffer:
