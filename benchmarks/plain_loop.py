@@ -1,4 +1,4 @@
-"""A plain PyTorch TD3 or SAC training loop, no TorchRL: the yardstick of ``benchmarks/throughput.py``.
+"""A plain PyTorch TD3, SAC or DroQ training loop, no TorchRL: the yardstick of ``benchmarks/throughput.py``.
 
 What a user would write by hand in about a hundred lines: ``nn.Sequential`` 256-256 ReLU
 networks, a NumPy replay buffer, one gymnasium env stepped one frame at a time, one update per
@@ -6,7 +6,8 @@ frame (UTD 1), batch 256, Adam. The settings are the recipes' (``recipes/config/
 TD3 with σ* = 0.1 exploration noise, target smoothing 0.2 clipped at 0.5, the actor and the
 targets every second update, polyak 0.995, Adam eps 1e-4; SAC with a tanh-Gaussian actor whose
 std is a biased softplus floored at 0.1, twin critics, a learned temperature towards −|A|,
-polyak 0.995 after every update. Our recipes collect ``frames_per_batch`` frames, then run as
+polyak 0.995 after every update; DroQ (``preset=droq``, the floor of ``benchmarks/droq_fused.py``)
+is that SAC with Dropout(0.01) and LayerNorm in each critic layer and 20 updates per frame. Our recipes collect ``frames_per_batch`` frames, then run as
 many updates; this loop alternates one frame and one update, as SB3 and most hand-written loops do.
 
 It prints one JSON line, as ``sb3_worker.py``: the frames collected after the warm-up over the
@@ -38,9 +39,20 @@ SCALE_LB = 0.1
 SOFTPLUS_BIAS = math.log(math.e - 1.0)  # softplus(0 + bias) = 1: the actor's std at a zero pre-activation
 
 
-def mlp(inputs: int, outputs: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(inputs, HIDDEN), nn.ReLU(), nn.Linear(HIDDEN, HIDDEN), nn.ReLU(),
-                         nn.Linear(HIDDEN, outputs))
+DROQ_DROPOUT, DROQ_UTD = 0.01, 20  # preset=droq: critic dropout and layer norm, 20 updates per frame
+
+
+def mlp(inputs: int, outputs: int, dropout: float = 0.0, layer_norm: bool = False) -> nn.Sequential:
+    """Two hidden ReLU layers; DroQ's critics put Dropout then LayerNorm before each ReLU (TorchRL's order)."""
+    layers: list[nn.Module] = []
+    for width_in in (inputs, HIDDEN):
+        layers.append(nn.Linear(width_in, HIDDEN))
+        if dropout:
+            layers.append(nn.Dropout(dropout))
+        if layer_norm:
+            layers.append(nn.LayerNorm(HIDDEN))
+        layers.append(nn.ReLU())
+    return nn.Sequential(*layers, nn.Linear(HIDDEN, outputs))
 
 
 class Replay:
@@ -72,6 +84,8 @@ def polyak(target: nn.Module, online: nn.Module) -> None:
 
 
 class TD3:
+    updates_per_frame = 1
+
     def __init__(self, obs_dim: int, action_dim: int) -> None:
         self.actor, self.q1, self.q2 = mlp(obs_dim, action_dim), mlp(obs_dim + action_dim, 1), mlp(obs_dim + action_dim, 1)
         self.targets = copy.deepcopy((self.actor, self.q1, self.q2))
@@ -108,8 +122,12 @@ class TD3:
 
 
 class SAC:
+    updates_per_frame = 1
+    critic_dropout, critic_layer_norm = 0.0, False
+
     def __init__(self, obs_dim: int, action_dim: int) -> None:
-        self.actor, self.q1, self.q2 = mlp(obs_dim, 2 * action_dim), mlp(obs_dim + action_dim, 1), mlp(obs_dim + action_dim, 1)
+        self.actor = mlp(obs_dim, 2 * action_dim)
+        self.q1, self.q2 = (mlp(obs_dim + action_dim, 1, self.critic_dropout, self.critic_layer_norm) for _ in range(2))
         self.target_q1, self.target_q2 = copy.deepcopy(self.q1), copy.deepcopy(self.q2)
         self.log_alpha = torch.zeros((), requires_grad=True)  # α starts at 1, as the recipe's alpha_init
         self.target_entropy = -float(action_dim)
@@ -159,6 +177,16 @@ class SAC:
         return critic_loss.item()
 
 
+class DroQ(SAC):
+    """SAC with dropout and layer-norm critics at 20 updates per frame: the recipes' ``preset=droq``."""
+
+    updates_per_frame = DROQ_UTD
+    critic_dropout, critic_layer_norm = DROQ_DROPOUT, True
+
+
+AGENTS = {"td3": TD3, "sac": SAC, "droq": DroQ}
+
+
 def train(algorithm: str, env_name: str, warmup_frames: int, train_frames: int, seed: int,
           capacity: int = 1_000_000, progress_every: int = 0) -> dict[str, float]:
     """Runs the loop; returns its training-phase frames/s and mean recent critic loss.
@@ -177,7 +205,10 @@ def train(algorithm: str, env_name: str, warmup_frames: int, train_frames: int, 
     if not np.allclose(np.abs(env.action_space.low), 1.0) or not np.allclose(env.action_space.high, 1.0):
         raise ValueError(f"{env_name}'s actions must lie in [-1, 1] (the actor's tanh), got {env.action_space}")
     obs_dim, action_dim = env.observation_space.shape[0], env.action_space.shape[0]
-    agent = (TD3 if algorithm == "td3" else SAC)(obs_dim, action_dim)
+    if algorithm not in AGENTS:
+        raise ValueError(f"algorithm must be one of {sorted(AGENTS)}, got {algorithm!r}")
+    agent = AGENTS[algorithm](obs_dim, action_dim)
+    updates_per_frame = agent.updates_per_frame
     replay = Replay(capacity, obs_dim, action_dim, seed)
     env.action_space.seed(seed)
     obs, _ = env.reset(seed=seed)
@@ -194,7 +225,8 @@ def train(algorithm: str, env_name: str, warmup_frames: int, train_frames: int, 
         replay.add(obs, action, reward, next_obs, float(terminated))
         obs = env.reset()[0] if terminated or truncated else next_obs
         if frame >= warmup_frames:
-            losses.append(agent.update(*replay.sample()))
+            for _ in range(updates_per_frame):
+                losses.append(agent.update(*replay.sample()))
         if progress_every and (frame + 1) % progress_every == 0:
             print(f"[plain_loop] frames {frame + 1}", file=sys.stderr, flush=True)
     seconds = time.perf_counter() - start
@@ -204,7 +236,7 @@ def train(algorithm: str, env_name: str, warmup_frames: int, train_frames: int, 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--algorithm", choices=["sac", "td3"], required=True)
+    parser.add_argument("--algorithm", choices=sorted(AGENTS), required=True)
     parser.add_argument("--env", default="HalfCheetah-v5")
     parser.add_argument("--warmup-frames", type=int, default=1000)
     parser.add_argument("--train-frames", type=int, default=1000)

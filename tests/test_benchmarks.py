@@ -38,12 +38,32 @@ def test_throughput_recipe_commands_are_valid_configs(tmp_path, algorithm, least
     assert cfg.collector.total_frames == 1400 and cfg.optim.batch_size == 256
 
 
-@pytest.mark.parametrize("algorithm", ["td3", "sac"])
+@pytest.mark.parametrize("algorithm", ["td3", "sac", "droq"])
 def test_plain_loop_trains_on_halfcheetah(algorithm):
     """The yardstick loop runs end to end (warm-up, then one update per frame) and its critic trains."""
     result = plain_loop.train(algorithm, "HalfCheetah-v5", warmup_frames=256, train_frames=40, seed=0, capacity=1000)
     assert result["training_fps"] > 0
     assert 0 < result["critic_loss"] < float("inf")
+
+
+def test_plain_droq_critics_are_the_recipes_layer_for_layer():
+    """Dropout then LayerNorm before each ReLU, as TorchRL's MLP builds preset=droq's critics; 20 updates a frame."""
+    import torch
+
+    from torchrl_least.training import make_critic
+
+    with hydra.initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base=None):
+        cfg = hydra.compose("sac", overrides=["preset=droq", "logger.backend=none"])
+    cfg = resolve_config(cfg, "sac", overrides=["preset=droq"])
+    critic = make_critic(cfg, 17, 6, torch.device("cpu"), dropout=cfg.network.critic_dropout,
+                         layer_norm=cfg.network.critic_layer_norm)
+    agent = plain_loop.DroQ(17, 6)
+    recipe_layers = [type(m) for m in critic.module.modules() if not list(m.children())]
+    assert [type(m) for m in agent.q1] == recipe_layers
+    assert sum(p.numel() for p in agent.q1.parameters()) == sum(p.numel() for p in critic.parameters())
+    assert agent.q1[1].p == cfg.network.critic_dropout and agent.updates_per_frame == cfg.optim.utd_ratio == 20
+    with pytest.raises(ValueError, match="algorithm must be one of"):
+        plain_loop.train("redq", "HalfCheetah-v5", warmup_frames=256, train_frames=1, seed=0)
 
 
 def test_plain_loop_rejects_bad_budgets():
@@ -139,6 +159,9 @@ def test_droq_fused_commands_compare_the_two_update_paths(tmp_path):
         assert cfg.optim.fused_loss is (value == "true") and cfg.least.enabled is False, path
     with pytest.raises(SystemExit):
         droq_fused.parse_args(["--train-frames", "70", "--frames-per-batch", "50"])
+    plain = droq_fused.plain_command(args)
+    assert plain[1].endswith("plain_loop.py") and plain[plain.index("--algorithm") + 1] == "droq"
+    assert plain[plain.index("--train-frames") + 1] == str(args.train_frames)
 
 
 def test_throughput_rejects_bad_arguments():
