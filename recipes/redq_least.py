@@ -181,7 +181,7 @@ def main(cfg: DictConfig) -> None:
         snapshots.update(batch, counters.frames)
         least_files.update(counters.frames)
         episode_log.update(batch, counters.frames)
-        replay_buffer.extend(batch.reshape(-1).select(*stored_keys))
+        replay_buffer.extend(batch.reshape(-1).select(*stored_keys, strict=False))
 
         trained = counters.frames >= cfg.collector.init_random_frames
         if trained:

@@ -333,6 +333,9 @@ def replay_keys(loss_module: LossModule) -> tuple[NestedKey, ...]:
     ids, LEAST's per-step diagnostics) is read from the batch itself, never from the replay.
     Storing it would cost memory and one gather per entry at every sample: 17 entries instead of
     TD3's 6 made a sample about twice as slow. The sampled indices, and so training, are the same.
+    A loss may list an entry it can do without (REDQLoss lists the actor's log-probability, which
+    our actors do not write): select with ``strict=False``, and a key the loss truly needs fails
+    at its first update.
     """
     keys = tuple(dict.fromkeys(loss_module.in_keys))  # ordered, without repeats
     if not keys:
