@@ -7,8 +7,9 @@ TD3 with σ* = 0.1 exploration noise, target smoothing 0.2 clipped at 0.5, the a
 targets every second update, polyak 0.995, Adam eps 1e-4; SAC with a tanh-Gaussian actor whose
 std is a biased softplus floored at 0.1, twin critics, a learned temperature towards −|A|,
 polyak 0.995 after every update; DroQ (``preset=droq``, the floor of ``benchmarks/droq_fused.py``)
-is that SAC with Dropout(0.01) and LayerNorm in each critic layer and 20 updates per frame. Our recipes collect ``frames_per_batch`` frames, then run as
-many updates; this loop alternates one frame and one update, as SB3 and most hand-written loops do.
+is that SAC with Dropout(0.01) and LayerNorm in each critic layer and 20 updates per frame. Our
+recipes collect ``frames_per_batch`` frames, then run as many updates; this loop alternates one
+frame and its updates, as SB3 and most hand-written loops do.
 
 It prints one JSON line, as ``sb3_worker.py``: the frames collected after the warm-up over the
 wall time from the end of the warm-up to the end of training (collection and updates), the

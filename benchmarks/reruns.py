@@ -18,6 +18,7 @@ of it), so it checks that a refactor left behaviour unchanged, bit for bit.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import platform
 import subprocess
@@ -82,6 +83,8 @@ def differences(a, b, path: str = "") -> list[str]:
     if torch.is_tensor(a):
         same = a.shape == b.shape and torch.equal(torch.nan_to_num(a.double(), 1e300), torch.nan_to_num(b.double(), 1e300))
         return [] if same else [path]
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return []  # a counter never set (LEAST's last_entropy before its first entropy step) is NaN in both
     return [] if a == b else [path]
 
 

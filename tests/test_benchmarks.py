@@ -255,3 +255,14 @@ def test_update_device_check_trains_td3_and_sac_with_least_on_the_device(tmp_pat
     for algorithm in ("td3", "sac"):
         assert f"recipes/{algorithm}_least.py on cpu, LEAST on (env on the CPU)" in proc.stdout
     assert proc.stdout.count("least/active 1,") == 2
+
+
+def test_reruns_compares_never_set_nan_counters_as_equal():
+    """A float counter that is NaN in both states (never set) is no difference; a real change still is."""
+    import math
+
+    import reruns
+
+    assert reruns.differences({"last_entropy": math.nan}, {"last_entropy": math.nan}) == []
+    assert reruns.differences({"last_entropy": math.nan}, {"last_entropy": 0.5}) == ["/last_entropy"]
+    assert reruns.differences({"beta": 0.25}, {"beta": 0.5}) == ["/beta"]
