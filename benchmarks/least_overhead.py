@@ -6,7 +6,10 @@ Measures, on this machine:
    env batch 1 and 8 — everything LEAST adds to a step except the networks' forward;
 2. the same transform with a :class:`LEASTValueHook` on TD3-sized networks (256-256);
 3. one TD3 training step for scale: a HalfCheetah-v5 env step, the policy forward, and
-   one gradient update (critic + actor + target update) at batch 256.
+   one gradient update (critic + actor + target update) at batch 256;
+5. the hook alone beside its floor: the same forwards (both critics at (s, a), the target actor
+   at s', both target critics at (s', a')) on plain ``nn.Module`` copies that share the loss'
+   weights, with no tensordict, timed alternately at env batch 1 and 8.
 
 4. what a late-start hook could save (issue 12, item 3) in a default 1M-frame TD3 run
    (``start_frames`` 600k, ``max_episodes`` M = 300, L = 1000, one env): the hook's cost per
@@ -22,6 +25,7 @@ Run: ``python benchmarks/least_overhead.py [--repeats N]``.
 from __future__ import annotations
 
 import argparse
+import copy
 import math
 import platform
 import statistics
@@ -103,6 +107,52 @@ def make_td3(hidden=(256, 256)):
     return actor, loss
 
 
+def plain_hook_floor(loss):
+    """The hook's arithmetic on plain ``nn.Module`` copies sharing ``loss``' live weights: its floor.
+
+    Returns ``floor(observation, action, next_observation, reward, terminated) -> (Q̂, G)``, what
+    :class:`LEASTValueHook` computes for a ``TD3Loss`` (minimum of the two critics, the target
+    actor's action, γ from the loss' value estimator), without tensordict or the hook's fused path.
+    """
+
+    def sharing(module, params):
+        module = copy.deepcopy(module)
+        params.to_module(module)  # the loss' tensors themselves: optimiser steps show through
+        return module
+
+    critics = [sharing(loss.qvalue_network.module, loss.qvalue_network_params[i]["module"]) for i in range(2)]
+    targets = [sharing(loss.qvalue_network.module, loss.target_qvalue_network_params[i]["module"]) for i in range(2)]
+    target_actor = sharing(loss.actor_network.module, loss.target_actor_network_params["module"])
+    gamma = loss.value_estimator.gamma
+
+    @torch.no_grad()
+    def floor(observation, action, next_observation, reward, terminated):
+        inputs = torch.cat([observation, action], -1)
+        q = torch.minimum(critics[0](inputs), critics[1](inputs))
+        next_inputs = torch.cat([next_observation, target_actor(next_observation)], -1)
+        next_value = torch.minimum(targets[0](next_inputs), targets[1](next_inputs))
+        return q, (reward + gamma * (~terminated) * next_value - q).abs()
+
+    return floor
+
+
+def time_hook_and_floor(hook, floor, num_envs, repeats, calls=500):
+    """Median µs per call of ``hook`` on a transition and of ``floor`` on the same tensors, alternating."""
+    root, nxt = step_inputs(num_envs, 5, with_values=False)
+    transition = root.clone(False).set("next", nxt)
+    args = (root["observation"], root["action"], nxt["observation"], nxt["reward"], nxt["terminated"])
+    candidates = {"hook": lambda: hook(transition), "floor": lambda: floor(*args)}
+    runs = {name: [] for name in candidates}
+    for repeat in range(repeats + 1):  # the first round warms both up and is dropped
+        for name, fn in candidates.items() if repeat % 2 == 0 else reversed(candidates.items()):
+            start = time.perf_counter()
+            for _ in range(calls):
+                fn()
+            if repeat:
+                runs[name].append((time.perf_counter() - start) / calls * 1e6)
+    return statistics.median(runs["hook"]), statistics.median(runs["floor"])
+
+
 def time_td3_training_step(repeats, batch_size=256):
     """(env step µs, policy forward µs, update µs) of one TD3 training step."""
     actor, loss = make_td3()
@@ -177,6 +227,11 @@ def main():
         least = filled_transform(hook, num_envs, args.max_episodes, args.max_steps)
         total = time_least_steps(least, num_envs, args.max_steps, args.repeats, with_values=False)
         rows.append((f"whole transform + LEASTValueHook (TD3 256-256), batch {num_envs}", total, total / num_envs))
+    floor = plain_hook_floor(loss)
+    for num_envs in (1, 8):
+        hook_us, floor_us = time_hook_and_floor(hook, floor, num_envs, args.repeats)
+        rows.append((f"LEASTValueHook alone, batch {num_envs}", hook_us, hook_us / num_envs))
+        rows.append((f"  its floor: the same forwards in plain PyTorch, batch {num_envs}", floor_us, floor_us / num_envs))
     env_us, policy_us, update_us = time_td3_training_step(args.repeats)
     print(f"{'what':<62} {'µs per call':>12} {'µs per env step':>16}")
     for name, per_call, per_env in rows:

@@ -11,6 +11,11 @@ is that SAC with Dropout(0.01) and LayerNorm in each critic layer and 20 updates
 recipes collect ``frames_per_batch`` frames, then run as many updates; this loop alternates one
 frame and its updates, as SB3 and most hand-written loops do.
 
+``--value-forwards`` adds, after every training frame's env step, the forwards LEAST's value hook
+runs at batch 1 (both critics at (s, a), the target actor at s', both target critics at (s', a'),
+and G from them): LEAST's unavoidable per-step arithmetic, so the ratio of the two loops is the
+floor of ``LEAST on / off`` on this machine.
+
 It prints one JSON line, as ``sb3_worker.py``: the frames collected after the warm-up over the
 wall time from the end of the warm-up to the end of training (collection and updates), the
 measure of the recipes' ``time/training_fps``, and the mean of the last 100 critic losses (a
@@ -121,6 +126,16 @@ class TD3:
                 polyak(target_net, net)
         return critic_loss.item()
 
+    @torch.no_grad()
+    def values(self, obs, action, reward, next_obs, terminated) -> tuple[torch.Tensor, torch.Tensor]:
+        """Q̂ and G of a transition as LEAST's hook computes them for TD3 (the target actor, no smoothing)."""
+        target_actor, target_q1, target_q2 = self.targets
+        q_in = torch.cat([obs, action], -1)
+        q = torch.min(self.q1(q_in), self.q2(q_in))
+        next_in = torch.cat([next_obs, target_actor(next_obs).tanh()], -1)
+        next_value = torch.min(target_q1(next_in), target_q2(next_in))
+        return q, (reward + GAMMA * (1.0 - terminated) * next_value - q).abs()
+
 
 class SAC:
     updates_per_frame = 1
@@ -177,6 +192,15 @@ class SAC:
         polyak(self.target_q2, self.q2)
         return critic_loss.item()
 
+    @torch.no_grad()
+    def values(self, obs, action, reward, next_obs, terminated) -> tuple[torch.Tensor, torch.Tensor]:
+        """Q̂ and G as LEAST's hook computes them for SAC (the actor's deterministic action, no entropy)."""
+        q_in = torch.cat([obs, action], -1)
+        q = torch.min(self.q1(q_in), self.q2(q_in))
+        next_in = torch.cat([next_obs, self.actor(next_obs).chunk(2, -1)[0].tanh()], -1)
+        next_value = torch.min(self.target_q1(next_in), self.target_q2(next_in))
+        return q, (reward + GAMMA * (1.0 - terminated) * next_value - q).abs()
+
 
 class DroQ(SAC):
     """SAC with dropout and layer-norm critics at 20 updates per frame: the recipes' ``preset=droq``."""
@@ -189,8 +213,10 @@ AGENTS = {"td3": TD3, "sac": SAC, "droq": DroQ}
 
 
 def train(algorithm: str, env_name: str, warmup_frames: int, train_frames: int, seed: int,
-          capacity: int = 1_000_000, progress_every: int = 0) -> dict[str, float]:
+          capacity: int = 1_000_000, progress_every: int = 0, value_forwards: bool = False) -> dict[str, float]:
     """Runs the loop; returns its training-phase frames/s and mean recent critic loss.
+
+    ``value_forwards``: also compute LEAST's Q̂ and G at every training frame (see the module's docstring).
 
     ``progress_every`` > 0 prints ``[plain_loop] frames N`` on stderr every that many frames: the
     progress ``benchmarks/breakdown.py`` reads to start its profiler after the warm-up.
@@ -209,11 +235,14 @@ def train(algorithm: str, env_name: str, warmup_frames: int, train_frames: int, 
     if algorithm not in AGENTS:
         raise ValueError(f"algorithm must be one of {sorted(AGENTS)}, got {algorithm!r}")
     agent = AGENTS[algorithm](obs_dim, action_dim)
+    if value_forwards and algorithm == "droq":
+        raise ValueError("value_forwards is for td3 and sac (the throughput table's algorithms), not droq")
     updates_per_frame = agent.updates_per_frame
     replay = Replay(capacity, obs_dim, action_dim, seed)
     env.action_space.seed(seed)
     obs, _ = env.reset(seed=seed)
     losses: list[float] = []
+    values: list[tuple[float, float]] = []
     start = None
     for frame in range(warmup_frames + train_frames):
         if frame == warmup_frames:
@@ -224,6 +253,10 @@ def train(algorithm: str, env_name: str, warmup_frames: int, train_frames: int, 
             action = agent.act(torch.as_tensor(obs, dtype=torch.float32)).numpy()
         next_obs, reward, terminated, truncated, _ = env.step(action)
         replay.add(obs, action, reward, next_obs, float(terminated))
+        if value_forwards and frame >= warmup_frames:
+            transition = (obs, action, [reward], next_obs, [float(terminated)])
+            q, td_error = agent.values(*(torch.as_tensor(np.asarray(x), dtype=torch.float32)[None] for x in transition))
+            values.append((q.item(), td_error.item()))  # the transform reads them on the host
         obs = env.reset()[0] if terminated or truncated else next_obs
         if frame >= warmup_frames:
             for _ in range(updates_per_frame):
@@ -231,8 +264,11 @@ def train(algorithm: str, env_name: str, warmup_frames: int, train_frames: int, 
         if progress_every and (frame + 1) % progress_every == 0:
             print(f"[plain_loop] frames {frame + 1}", file=sys.stderr, flush=True)
     seconds = time.perf_counter() - start
-    return {"training_fps": train_frames / seconds, "critic_loss": float(np.mean(losses[-100:])),
-            "threads": torch.get_num_threads()}
+    result = {"training_fps": train_frames / seconds, "critic_loss": float(np.mean(losses[-100:])),
+              "threads": torch.get_num_threads()}
+    if value_forwards:
+        result["last_q"] = values[-1][0]
+    return result
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -245,11 +281,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch threads; default: torch's own")
     parser.add_argument("--progress-every", type=int, default=0,
                         help="print '[plain_loop] frames N' on stderr every N frames (0: never)")
+    parser.add_argument("--value-forwards", action="store_true",
+                        help="also run LEAST's value forwards at every training frame (td3, sac)")
     args = parser.parse_args(argv)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     result = train(args.algorithm, args.env, args.warmup_frames, args.train_frames, args.seed,
-                   progress_every=args.progress_every)
+                   progress_every=args.progress_every, value_forwards=args.value_forwards)
     print(json.dumps(result))
 
 

@@ -9,7 +9,8 @@ networks, a NumPy replay) and Stable-Baselines3's TD3 and SAC, all at the same s
 ``--train-frames`` of training; the figure is the frames collected while training over the wall
 time of collection plus updates. The table gives the median over ``--repeats``, the ratio of
 each of ours to the plain loop and to SB3 of the same algorithm, LEAST on / off, and each run's
-peak resident memory.
+peak resident memory. The plain loop also runs with ``--value-forwards`` (LEAST's per-step value
+forwards, nothing else of LEAST): its on / off is the floor of ours on this machine.
 
 ``--multirun`` instead measures the experiment launcher's question: on this machine, do two
 seeds side by side with one thread each beat one seed at a time with every core?
@@ -200,7 +201,9 @@ def run_recipe(algorithm: str, least: bool, args: argparse.Namespace, workdir: P
     return Run(_recipe_fps(log_dir, name), peak)
 
 
-def run_sb3(algorithm: str, args: argparse.Namespace, workdir: Path) -> Run:
+def run_sb3(algorithm: str, args: argparse.Namespace, workdir: Path, least: bool = False) -> Run:
+    if least:
+        raise ValueError("SB3 runs without LEAST")
     command = [str(SB3_PYTHON), str(ROOT / "benchmarks" / "sb3_worker.py"), "--algorithm", algorithm,
                "--env", args.env, "--warmup-frames", str(args.warmup_frames), "--train-frames", str(args.train_frames)]
     proc = _spawn(command, workdir, args.threads)
@@ -208,13 +211,16 @@ def run_sb3(algorithm: str, args: argparse.Namespace, workdir: Path) -> Run:
     return Run(json.loads(stdout.strip().splitlines()[-1])["training_fps"], peak)
 
 
-def run_plain(algorithm: str, args: argparse.Namespace, workdir: Path) -> Run:
+def run_plain(algorithm: str, args: argparse.Namespace, workdir: Path, least: bool = False) -> Run:
+    """The plain loop; ``least``: with LEAST's value forwards at every training frame (``--value-forwards``)."""
     command = [sys.executable, str(ROOT / "benchmarks" / "plain_loop.py"), "--algorithm", algorithm,
                "--env", args.env, "--warmup-frames", str(args.warmup_frames), "--train-frames", str(args.train_frames)]
+    if least:
+        command.append("--value-forwards")
     if args.threads is not None:
         command += ["--threads", str(args.threads)]
     proc = _spawn(command, workdir, args.threads)
-    stdout, peak = _wait(proc, f"plain {algorithm}")
+    stdout, peak = _wait(proc, f"plain {algorithm}" + (" with value forwards" if least else ""))
     return Run(json.loads(stdout.strip().splitlines()[-1])["training_fps"], peak)
 
 
@@ -247,7 +253,7 @@ def table(args: argparse.Namespace) -> None:
         if args.with_bf16:
             configs.append(("ours", algorithm, False, "bf16"))
         if not args.no_plain:
-            configs.append(("plain", algorithm, False, "fp32"))
+            configs += [("plain", algorithm, False, "fp32"), ("plain", algorithm, True, "fp32")]
         if not args.no_sb3:
             configs.append(("sb3", algorithm, False, "fp32"))
     if args.with_redq:
@@ -258,10 +264,10 @@ def table(args: argparse.Namespace) -> None:
             # reverse the order every other repeat: a drift in machine load then hits all alike
             for config in configs if repeat % 2 == 0 else configs[::-1]:
                 who, algorithm, least, precision = config
-                run = (RUNNERS[who](algorithm, args, Path(tmp)) if who in RUNNERS
+                run = (RUNNERS[who](algorithm, args, Path(tmp), least) if who in RUNNERS
                        else run_recipe(algorithm, least, args, Path(tmp), precision))
                 results.setdefault(config, []).append(run)
-                label = f"{LABELS[who]} {algorithm}" if who in RUNNERS else (
+                label = f"{LABELS[who]} {algorithm}" + (" + forwards" if least else "") if who in RUNNERS else (
                     f"ours {algorithm} LEAST {'on' if least else 'off'}" + (" bf16" if precision == "bf16" else ""))
                 print(f"  repeat {repeat + 1}/{args.repeats} {label:22s} {run.fps:7.1f} frames/s  "
                       f"peak RSS {run.peak_rss_mib:6.0f} MiB", flush=True)
@@ -279,10 +285,10 @@ def table(args: argparse.Namespace) -> None:
         for peer_name in RUNNERS:
             peer = results.get((peer_name, algorithm, False, "fp32"))
             ratios[peer_name] = f"{fps / statistics.median(r.fps for r in peer):.2f}" if peer and who == "ours" else ""
-        off = statistics.median(r.fps for r in results.get(("ours", algorithm, False, "fp32"), runs))
-        on_off = f"{fps / off:.3f}" if who == "ours" and least else ""
+        off = statistics.median(r.fps for r in results.get((who, algorithm, False, "fp32"), runs))
+        on_off = f"{fps / off:.3f}" if least else ""
         bf16_ratio = f"{fps / off:.3f}" if precision == "bf16" else ""
-        label = f"{LABELS[who]} {algorithm.upper()}" if who in RUNNERS else (
+        label = f"{LABELS[who]} {algorithm.upper()}" + (" + LEAST's value forwards" if least else "") if who in RUNNERS else (
             f"ours {algorithm.upper()}" + (" + LEAST" if least else "") + (" bf16" if precision == "bf16" else ""))
         rss = max(run.peak_rss_mib for run in runs)
         print(f"| {label} | {fps:.1f} | {ratios['plain']} | {ratios['sb3']} | {on_off} | {bf16_ratio} | {rss:.0f} | "

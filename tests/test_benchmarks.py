@@ -6,6 +6,7 @@ from rotting between the sessions that run them.
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -18,6 +19,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import droq_fused  # noqa: E402
+import layer_forms  # noqa: E402
+import least_overhead  # noqa: E402
 import plain_loop  # noqa: E402
 import threads  # noqa: E402
 import throughput  # noqa: E402
@@ -64,6 +67,35 @@ def test_plain_droq_critics_are_the_recipes_layer_for_layer():
     assert agent.q1[1].p == cfg.network.critic_dropout and agent.updates_per_frame == cfg.optim.utd_ratio == 20
     with pytest.raises(ValueError, match="algorithm must be one of"):
         plain_loop.train("redq", "HalfCheetah-v5", warmup_frames=256, train_frames=1, seed=0)
+
+
+@pytest.mark.parametrize("algorithm", ["td3", "sac"])
+def test_plain_loop_value_forwards_compute_least_values(algorithm):
+    """--value-forwards runs the hook's forwards at each training frame: a finite Q̂ comes out."""
+    result = plain_loop.train(algorithm, "HalfCheetah-v5", warmup_frames=256, train_frames=5, seed=0, capacity=1000,
+                              value_forwards=True)
+    assert math.isfinite(result["last_q"])
+    with pytest.raises(ValueError, match="value_forwards"):
+        plain_loop.train("droq", "HalfCheetah-v5", warmup_frames=256, train_frames=5, seed=0, value_forwards=True)
+
+
+def test_plain_td3_values_are_the_hooks_arithmetic():
+    """The floor's Q̂ and G: the min of both critics at (s, a), G from the target actor and target critics."""
+    import torch
+
+    agent = plain_loop.TD3(3, 2)
+    obs, action, next_obs = torch.randn(4, 3), torch.rand(4, 2) * 2 - 1, torch.randn(4, 3)
+    reward, terminated = torch.randn(4, 1), torch.tensor([[0.0], [1.0], [0.0], [1.0]])
+    q, td_error = agent.values(obs, action, reward, next_obs, terminated)
+    with torch.no_grad():
+        q_in = torch.cat([obs, action], -1)
+        expected_q = torch.min(agent.q1(q_in), agent.q2(q_in))
+        target_actor, target_q1, target_q2 = agent.targets
+        next_in = torch.cat([next_obs, target_actor(next_obs).tanh()], -1)
+        next_value = torch.min(target_q1(next_in), target_q2(next_in))
+    torch.testing.assert_close(q, expected_q)
+    torch.testing.assert_close(td_error[[1, 3]], (reward - expected_q).abs()[[1, 3]])  # terminal: no bootstrap
+    torch.testing.assert_close(td_error[[0, 2]], (reward + 0.99 * next_value - expected_q).abs()[[0, 2]])
 
 
 def test_plain_loop_rejects_bad_budgets():
@@ -121,9 +153,10 @@ def test_plain_loop_networks_are_the_recipes_sizes(algorithm):
 
 
 def test_throughput_table_gives_ours_over_the_plain_loop_and_sb3(monkeypatch, capsys):
-    fps = {"plain": 100.0, "sb3": 50.0, ("ours", False): 120.0, ("ours", True): 114.0}
-    monkeypatch.setattr(throughput, "RUNNERS", {name: (lambda algorithm, args, workdir, name=name: throughput.Run(
-        fps[name], 1.0)) for name in ("sb3", "plain")})
+    fps = {("plain", False): 100.0, ("plain", True): 97.0, ("sb3", False): 50.0, ("ours", False): 120.0,
+           ("ours", True): 114.0}
+    monkeypatch.setattr(throughput, "RUNNERS", {name: (lambda algorithm, args, workdir, least, name=name: throughput.Run(
+        fps[(name, least)], 1.0)) for name in ("sb3", "plain")})
     monkeypatch.setattr(throughput, "run_recipe", lambda algorithm, least, args, workdir, precision: throughput.Run(
         fps[("ours", least)], 1.0))
     throughput.table(throughput.parse_args(["--algorithms", "sac", "--repeats", "1"]))
@@ -131,7 +164,10 @@ def test_throughput_table_gives_ours_over_the_plain_loop_and_sb3(monkeypatch, ca
             if line.startswith("| ") and "frames/s" not in line}
     assert rows["ours SAC"][2:4] == ["1.20", "2.40"]  # × plain loop, × SB3
     assert rows["ours SAC + LEAST"][2:5] == ["1.14", "2.28", "0.950"]  # and LEAST on / off
-    assert set(rows) == {"ours SAC", "ours SAC + LEAST", "plain loop SAC", "SB3 SAC"}
+    assert rows["plain loop SAC + LEAST's value forwards"][4] == "0.970"  # the floor of on / off
+    assert rows["plain loop SAC"][4] == ""
+    assert set(rows) == {"ours SAC", "ours SAC + LEAST", "plain loop SAC", "plain loop SAC + LEAST's value forwards",
+                         "SB3 SAC"}
 
 
 @pytest.mark.parametrize("choice", list(threads.CHOICES))
@@ -266,3 +302,52 @@ def test_reruns_compares_never_set_nan_counters_as_equal():
     assert reruns.differences({"last_entropy": math.nan}, {"last_entropy": math.nan}) == []
     assert reruns.differences({"last_entropy": math.nan}, {"last_entropy": 0.5}) == ["/last_entropy"]
     assert reruns.differences({"beta": 0.25}, {"beta": 0.5}) == ["/beta"]
+
+
+def test_least_overhead_floor_computes_what_the_hook_computes():
+    """The plain-PyTorch floor times the hook's own arithmetic: same Q̂ and G, and it follows weight updates."""
+    import torch
+
+    from torchrl_least import LEAST_KEYS, LEASTValueHook
+
+    torch.manual_seed(0)
+    _, loss = least_overhead.make_td3(hidden=(32, 32))
+    hook = LEASTValueHook.from_loss(loss)
+    floor = least_overhead.plain_hook_floor(loss)
+    root, nxt = least_overhead.step_inputs(4, 5, with_values=False)
+    nxt["terminated"] = torch.tensor([[False], [True], [False], [True]])
+
+    def both():
+        out = hook(root.clone(False).set("next", nxt.clone(False)))
+        q, td_error = floor(root["observation"], root["action"], nxt["observation"], nxt["reward"], nxt["terminated"])
+        return out[LEAST_KEYS.q], out[LEAST_KEYS.td_error], q, td_error
+
+    hook_q, hook_g, floor_q, floor_g = both()
+    torch.testing.assert_close(floor_q, hook_q)
+    torch.testing.assert_close(floor_g, hook_g)
+    with torch.no_grad():  # an optimiser-like in-place step on a target critic: both must see it
+        loss.target_qvalue_network_params["module", "4", "bias"].add_(1.0)
+    moved = both()
+    assert not torch.allclose(moved[3], floor_g)
+    torch.testing.assert_close(moved[2], moved[0])
+    torch.testing.assert_close(moved[3], moved[1])
+
+
+def test_layer_forms_compute_the_same_values_and_gradients():
+    """The two timed forms of the twin critics are one computation: same outputs, same gradients."""
+    import torch
+
+    critics = layer_forms.twin_critics(seed=0, hidden=16)
+    stacked = layer_forms.stacked_parameters(critics)
+    fused, split = layer_forms.fused_forward(stacked), layer_forms.split_forward(critics)
+    x, target = torch.randn(8, layer_forms.OBS_DIM + layer_forms.ACT_DIM), torch.randn(8, 1)
+    torch.testing.assert_close(fused(x), split(x))
+    fused_params = [tensor for pair in stacked for tensor in pair]
+    split_params = [parameter for critic in critics for parameter in critic.parameters()]
+    layer_forms._loss_step(fused, x, target, fused_params)
+    layer_forms._loss_step(split, x, target, split_params)
+    linears = [[layer for layer in critic if isinstance(layer, torch.nn.Linear)] for critic in critics]
+    for (weight, bias), layers in zip(stacked, zip(*linears)):
+        for critic, layer in enumerate(layers):
+            torch.testing.assert_close(weight.grad[critic], layer.weight.grad)
+            torch.testing.assert_close(bias.grad[critic], layer.bias.grad)
