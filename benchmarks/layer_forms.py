@@ -4,9 +4,11 @@ The fused update and LEAST's value hook run both critics of TD3 and SAC at once:
 weights are stacked and applied with one batched matmul (``torchrl_least.modules._fused``). A
 hand-written loop applies each critic's ``nn.Linear`` layers in turn (one ``addmm`` per layer
 and critic). This times the two forms on the same weights and inputs, alternating, on one
-thread: the forward at the hook's batch (1), the forward at the update's batch (256), and the
+thread: the forward at the hook's batch (1), the forward at the update's batch (256), the
 forward plus backward of the critic loss at batch 256 (what the critic step spends in the
-networks; Adam and the target are outside both forms). Both forms compute the same numbers
+networks; Adam and the target are outside both forms), and one network alone through the
+batched form (N = 1, as our fused actor and the actor loss' single critic run) against its
+``nn.Linear`` stack. Both forms compute the same numbers
 (``tests/test_benchmarks.py``), so the table says only which one this CPU runs faster.
 
     .venv/bin/python benchmarks/layer_forms.py --repeats 7
@@ -30,11 +32,11 @@ from torchrl_least.modules._fused import _apply_layers, _layer_views
 OBS_DIM, ACT_DIM, HIDDEN = 17, 6, 256  # HalfCheetah-v5, the recipes' 256-256 critics
 
 
-def twin_critics(seed: int = 0, hidden: int = HIDDEN) -> list[nn.Sequential]:
-    """Two ReLU MLP critics of (observation, action), initialised as ``nn.Linear`` does."""
+def twin_critics(seed: int = 0, hidden: int = HIDDEN, count: int = 2) -> list[nn.Sequential]:
+    """``count`` ReLU MLP critics of (observation, action), initialised as ``nn.Linear`` does."""
     torch.manual_seed(seed)
     return [nn.Sequential(nn.Linear(OBS_DIM + ACT_DIM, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
-                          nn.Linear(hidden, 1)) for _ in range(2)]
+                          nn.Linear(hidden, 1)) for _ in range(count)]
 
 
 def stacked_parameters(critics: list[nn.Sequential]) -> list[tuple[torch.Tensor, torch.Tensor]]:
@@ -45,7 +47,7 @@ def stacked_parameters(critics: list[nn.Sequential]) -> list[tuple[torch.Tensor,
 
 
 def fused_forward(stacked: list[tuple[torch.Tensor, torch.Tensor]]) -> Callable[[torch.Tensor], torch.Tensor]:
-    """``x (B, in) -> (2, B, 1)`` through our fused path's layer views: one ``baddbmm`` per layer."""
+    """``x (B, in) -> (N, B, 1)`` through our fused path's layer views: one ``baddbmm`` per layer."""
     plan: list = []
     for weight, bias in stacked:
         plan += [(weight, bias), nn.ReLU()]
@@ -58,14 +60,14 @@ def fused_forward(stacked: list[tuple[torch.Tensor, torch.Tensor]]) -> Callable[
 
 
 def split_forward(critics: list[nn.Sequential]) -> Callable[[torch.Tensor], torch.Tensor]:
-    """``x (B, in) -> (2, B, 1)``, each critic's ``nn.Linear`` layers in turn, stacked at the end."""
+    """``x (B, in) -> (N, B, 1)``, each critic's ``nn.Linear`` layers in turn, stacked at the end."""
     return lambda x: torch.stack([critic(x) for critic in critics])
 
 
 def _loss_step(forward: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor, target: torch.Tensor,
                parameters: list[torch.Tensor]) -> None:
     values = forward(x)
-    loss = F.mse_loss(values[0], target) + F.mse_loss(values[1], target)
+    loss = sum(F.mse_loss(value, target) for value in values)
     for parameter in parameters:
         parameter.grad = None
     loss.backward()
@@ -86,7 +88,7 @@ def time_alternating(candidates: dict[str, Callable[[], object]], calls: int, re
 
 
 def measure(repeats: int, batch: int = 256) -> list[tuple[str, float, float]]:
-    """``(what, fused µs, split µs)`` for the three workloads."""
+    """``(what, fused µs, split µs)`` for the four workloads."""
     critics = twin_critics()
     stacked = stacked_parameters(critics)
     fused, split = fused_forward(stacked), split_forward(critics)
@@ -105,6 +107,14 @@ def measure(repeats: int, batch: int = 256) -> list[tuple[str, float, float]]:
     timing = time_alternating({"fused": lambda: _loss_step(fused, x_batch, target, fused_params),
                                "split": lambda: _loss_step(split, x_batch, target, split_params)}, 100, repeats)
     rows.append((f"forward + backward of the critic loss, batch {batch}", timing["fused"], timing["split"]))
+    # one network through the batched form (N = 1), as the fused actor and the actor loss' first critic run
+    single = twin_critics(count=1)
+    single_stacked = stacked_parameters(single)
+    single_fused, single_split = fused_forward(single_stacked), split_forward(single)
+    timing = time_alternating(
+        {"fused": lambda: _loss_step(single_fused, x_batch, target, [t for pair in single_stacked for t in pair]),
+         "split": lambda: _loss_step(single_split, x_batch, target, list(single[0].parameters()))}, 100, repeats)
+    rows.append((f"one network (N = 1): forward + backward, batch {batch}", timing["fused"], timing["split"]))
     return rows
 
 

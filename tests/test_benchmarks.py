@@ -333,11 +333,12 @@ def test_least_overhead_floor_computes_what_the_hook_computes():
     torch.testing.assert_close(moved[3], moved[1])
 
 
-def test_layer_forms_compute_the_same_values_and_gradients():
-    """The two timed forms of the twin critics are one computation: same outputs, same gradients."""
+@pytest.mark.parametrize("count", [1, 2])
+def test_layer_forms_compute_the_same_values_and_gradients(count):
+    """The two timed forms of the critics are one computation: same outputs, same gradients."""
     import torch
 
-    critics = layer_forms.twin_critics(seed=0, hidden=16)
+    critics = layer_forms.twin_critics(seed=0, hidden=16, count=count)
     stacked = layer_forms.stacked_parameters(critics)
     fused, split = layer_forms.fused_forward(stacked), layer_forms.split_forward(critics)
     x, target = torch.randn(8, layer_forms.OBS_DIM + layer_forms.ACT_DIM), torch.randn(8, 1)
