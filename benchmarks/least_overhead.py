@@ -6,10 +6,7 @@ Measures, on this machine:
    env batch 1 and 8 — everything LEAST adds to a step except the networks' forward;
 2. the same transform with a :class:`LEASTValueHook` on TD3-sized networks (256-256);
 3. one TD3 training step for scale: a HalfCheetah-v5 env step, the policy forward, and
-   one gradient update (critic + actor + target update) at batch 256;
-5. the hook alone beside its floor: the same forwards (both critics at (s, a), the target actor
-   at s', both target critics at (s', a')) on plain ``nn.Module`` copies that share the loss'
-   weights, with no tensordict, timed alternately at env batch 1 and 8.
+   one gradient update (critic + actor + target update) at batch 256.
 
 4. what a late-start hook could save (issue 12, item 3) in a default 1M-frame TD3 run
    (``start_frames`` 600k, ``max_episodes`` M = 300, L = 1000, one env): the hook's cost per
@@ -18,6 +15,10 @@ Measures, on this machine:
    exact (a fill is a column minimum over the stored rows, fills included, so it can carry a
    value pushed any number of episodes earlier); filling from real values only would bound it
    at ``(2M + 1) · L`` frames, which is past the start of such a run.
+
+5. the hook alone beside its floor: the same forwards (both critics at (s, a), the target actor
+   at s', both target critics at (s', a')) on plain ``nn.Module`` copies that share the loss'
+   weights, with no tensordict, timed alternately at env batch 1 and 8.
 
 Run: ``python benchmarks/least_overhead.py [--repeats N]``.
 """
@@ -32,6 +33,7 @@ import statistics
 import time
 
 import torch
+from layer_forms import time_alternating  # a sibling script (this folder)
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.data import Bounded
@@ -141,16 +143,8 @@ def time_hook_and_floor(hook, floor, num_envs, repeats, calls=500):
     root, nxt = step_inputs(num_envs, 5, with_values=False)
     transition = root.clone(False).set("next", nxt)
     args = (root["observation"], root["action"], nxt["observation"], nxt["reward"], nxt["terminated"])
-    candidates = {"hook": lambda: hook(transition), "floor": lambda: floor(*args)}
-    runs = {name: [] for name in candidates}
-    for repeat in range(repeats + 1):  # the first round warms both up and is dropped
-        for name, fn in candidates.items() if repeat % 2 == 0 else reversed(candidates.items()):
-            start = time.perf_counter()
-            for _ in range(calls):
-                fn()
-            if repeat:
-                runs[name].append((time.perf_counter() - start) / calls * 1e6)
-    return statistics.median(runs["hook"]), statistics.median(runs["floor"])
+    timing = time_alternating({"hook": lambda: hook(transition), "floor": lambda: floor(*args)}, calls, repeats)
+    return timing["hook"], timing["floor"]
 
 
 def time_td3_training_step(repeats, batch_size=256):

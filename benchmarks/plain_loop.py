@@ -227,6 +227,8 @@ def train(algorithm: str, env_name: str, warmup_frames: int, train_frames: int, 
         raise ValueError(f"warmup_frames must be >= the batch size {BATCH}, got {warmup_frames}")
     if train_frames < 1:
         raise ValueError(f"train_frames must be >= 1, got {train_frames}")
+    if value_forwards and algorithm == "droq":
+        raise ValueError("value_forwards is for td3 and sac (the throughput table's algorithms), not droq")
     torch.manual_seed(seed)
     env = gym.make(env_name)
     if not np.allclose(np.abs(env.action_space.low), 1.0) or not np.allclose(env.action_space.high, 1.0):
@@ -235,14 +237,12 @@ def train(algorithm: str, env_name: str, warmup_frames: int, train_frames: int, 
     if algorithm not in AGENTS:
         raise ValueError(f"algorithm must be one of {sorted(AGENTS)}, got {algorithm!r}")
     agent = AGENTS[algorithm](obs_dim, action_dim)
-    if value_forwards and algorithm == "droq":
-        raise ValueError("value_forwards is for td3 and sac (the throughput table's algorithms), not droq")
     updates_per_frame = agent.updates_per_frame
     replay = Replay(capacity, obs_dim, action_dim, seed)
     env.action_space.seed(seed)
     obs, _ = env.reset(seed=seed)
     losses: list[float] = []
-    values: list[tuple[float, float]] = []
+    last_q = math.nan
     start = None
     for frame in range(warmup_frames + train_frames):
         if frame == warmup_frames:
@@ -256,7 +256,7 @@ def train(algorithm: str, env_name: str, warmup_frames: int, train_frames: int, 
         if value_forwards and frame >= warmup_frames:
             transition = (obs, action, [reward], next_obs, [float(terminated)])
             q, td_error = agent.values(*(torch.as_tensor(np.asarray(x), dtype=torch.float32)[None] for x in transition))
-            values.append((q.item(), td_error.item()))  # the transform reads them on the host
+            last_q, _ = q.item(), td_error.item()  # the transform reads both on the host
         obs = env.reset()[0] if terminated or truncated else next_obs
         if frame >= warmup_frames:
             for _ in range(updates_per_frame):
@@ -267,7 +267,7 @@ def train(algorithm: str, env_name: str, warmup_frames: int, train_frames: int, 
     result = {"training_fps": train_frames / seconds, "critic_loss": float(np.mean(losses[-100:])),
               "threads": torch.get_num_threads()}
     if value_forwards:
-        result["last_q"] = values[-1][0]
+        result["last_q"] = last_q
     return result
 
 
