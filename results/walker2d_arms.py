@@ -10,8 +10,17 @@ Per arm: the verdict's score (the mean normalized score of the last three evalua
 ``results/verdict.py``) as an IQM over seeds with its 95 % stratified-bootstrap interval;
 P(arm > TD3) with its interval; the final evaluation's IQM; the training episodes cut once LEAST
 was active (noise only: would have cut), from the transform's counters; β and σ once active;
-the steps per training episode once active (TD3: after its seed's LEAST start). The figure: the
-four arms' evaluation returns, mean over the seeds with the seeds' range shaded.
+the steps per training episode once active (TD3: after its seed's LEAST start); whether the arm
+helps, by the verdict's rule applied to P(arm > TD3). The figure: the four arms' evaluation
+returns, mean over the seeds with the seeds' range shaded.
+
+The plain answer (fixed on 2026-12-21 before seed 2's noise-only arm or any seed-4 run was read,
+and not to be changed after): with all five seeds' four arms finished, each LEAST arm gets the
+verdict's yes / no / unclear on P(arm > TD3); then the answer to "what helps on Walker2d at 300k
+frames" is **the cuts** when cuts only is yes and noise only is not, **the noise** when noise only
+is yes and cuts only is not, **the cuts, and the noise, each alone** when both are, **both
+together** when only TD3+LEAST is, **neither** when all three are no, and **not settled** (naming
+the unclear arms) otherwise. With fewer seeds it says which are still missing.
 
 Run: ``python results/walker2d_arms.py [RUNS_DIR] [--write NAME] [--figure PNG]`` (``--write``
 replaces the table between results/README.md's ``<!-- NAME:start/end -->`` markers;
@@ -45,7 +54,9 @@ from torchrl_least.training.episode_log import read_train_episodes  # noqa: E402
 TASK, BUDGET = "Walker2d-v5", 300_000
 LABELS = {"vanilla": "TD3", "least": "TD3+LEAST", "cuts": "cuts only", "noise": "noise only"}
 WHAT_ACTS = {"vanilla": "neither", "least": "cuts and noise", "cuts": "cuts (σ = σ*)", "noise": "noise (nothing cut)"}
-HEADER = ("arm", "what acts", "seeds", "score IQM [95 % CI]", "P(arm > TD3) [95 % CI]", "final-evaluation IQM",
+PLANNED_SEEDS = (0, 1, 2, 3, 4)
+HEADER = ("arm", "what acts", "seeds", "score IQM [95 % CI]", "P(arm > TD3) [95 % CI]", "helps? (the verdict's rule)",
+          "final-evaluation IQM",
           "training episodes cut once active (noise only: would-cut)", "β once active", "σ once active",
           "steps per training episode once active")
 
@@ -82,10 +93,11 @@ def arm_rows(seeds: dict[int, dict[str, run_pairs.Run]]) -> list[list[str]]:
     for name in run_pairs.ARMS:
         runs = {s: seeds[s][name] for s in sorted(seeds)}
         if name == "vanilla":
-            improvement, cut, beta, sigma = "—", "—", "—", "—"
+            improvement, helps, cut, beta, sigma = "—", "—", "—", "—", "—"
         else:
             p = probability_of_improvement(scores[name], scores["vanilla"])
             improvement = f"{p.probability:.2f} [{p.low:.2f}, {p.high:.2f}]"
+            helps = verdict.verdict(p)
             counter = "least/num_would_cut" if name == "noise" else "least/num_cuts"
             shares = [cut_share(run, counter) for run in runs.values()]
             cut = run_pairs.percent(float(np.nanmean(shares)) if not all(map(math.isnan, shares)) else math.nan, 1)
@@ -95,9 +107,47 @@ def arm_rows(seeds: dict[int, dict[str, run_pairs.Run]]) -> list[list[str]]:
             sigma = _mean([mean_after(run, "train/sigma", starts[s]) for s, run in runs.items()])
         lengths = [episode_length_after(run, starts[s]) for s, run in runs.items()]
         rows.append([LABELS[name], WHAT_ACTS[name], ", ".join(map(str, runs)), _interval(iqm_interval([scores[name]])),
-                     improvement, f"{iqm_interval([finals[name]]).iqm:.3f}", cut, beta, sigma,
+                     improvement, helps, f"{iqm_interval([finals[name]]).iqm:.3f}", cut, beta, sigma,
                      "—" if all(map(math.isnan, lengths)) else f"{np.nanmean(lengths):,.0f}"])
     return rows
+
+
+def plain_answer(helps: dict[str, str], seeds: list[int]) -> str:
+    """The sentence that answers "what helps on Walker2d at 300k frames", by the rule in the module docstring.
+
+    ``helps`` maps ``least``, ``cuts`` and ``noise`` to the verdict's yes / no / unclear against TD3;
+    ``seeds`` are the seeds whose four arms are finished.
+
+    Examples:
+        >>> print(plain_answer({"least": "no", "cuts": "no", "noise": "no"}, [0, 1, 2, 3, 4]))
+        **Plain answer** (seeds 0–4, the verdict's rule per arm): on Walker2d at 300k frames, \
+**neither** helps: TD3+LEAST no, cuts only no, noise only no.
+        >>> print(plain_answer({"least": "no", "cuts": "yes", "noise": "no"}, [0, 1, 3]))
+        **Plain answer**: not yet; it waits for seeds 2, 4 (3 of 5 have all four arms).
+    """
+    if set(helps) != {"least", "cuts", "noise"} or not set(helps.values()) <= {"yes", "no", "unclear"}:
+        raise ValueError(f"helps: expected yes/no/unclear for least, cuts and noise, got {helps}")
+    missing = [seed for seed in PLANNED_SEEDS if seed not in seeds]
+    if missing:
+        return (f"**Plain answer**: not yet; it waits for seed{'s' if len(missing) > 1 else ''} "
+                f"{', '.join(map(str, missing))} ({len(seeds)} of {len(PLANNED_SEEDS)} have all four arms).")
+    cuts, noise, both = helps["cuts"] == "yes", helps["noise"] == "yes", helps["least"] == "yes"
+    if cuts and noise:
+        answer = "**the cuts, and the noise, each alone** help"
+    elif cuts:
+        answer = "**the cuts** help"
+    elif noise:
+        answer = "**the noise** helps"
+    elif both:
+        answer = "**both together** help (no part alone is a yes)"
+    elif set(helps.values()) == {"no"}:
+        answer = "**neither** helps"
+    else:
+        unclear = [LABELS[name] for name in ("least", "cuts", "noise") if helps[name] == "unclear"]
+        answer = f"it is **not settled** (unclear: {', '.join(unclear)})"
+    each = ", ".join(f"{LABELS[name]} {helps[name]}" for name in ("least", "cuts", "noise"))
+    shown = f"{seeds[0]}–{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) else ", ".join(map(str, seeds))
+    return f"**Plain answer** (seeds {shown}, the verdict's rule per arm): on Walker2d at 300k frames, {answer}: {each}."
 
 
 def shared_evaluations(arms: dict[str, run_pairs.Run]) -> tuple[int, float]:
@@ -129,7 +179,10 @@ def table(runs_dir: Path) -> str:
     seeds = complete_seeds(runs_dir)
     if not seeds:
         return "No seed has its four arms finished yet."
-    return "\n".join(markdown_table(HEADER, arm_rows(seeds))) + "\n\n" + pairing_text(seeds)
+    rows = arm_rows(seeds)
+    helps = {name: row[5] for name, row in zip(run_pairs.ARMS, rows, strict=True) if name != "vanilla"}
+    answer = plain_answer(helps, sorted(seeds))
+    return "\n".join(markdown_table(HEADER, rows)) + "\n\n" + answer + "\n\n" + pairing_text(seeds)
 
 
 def plot_arms(runs_dir: Path, out_path: Path) -> Path | None:

@@ -237,13 +237,34 @@ def test_the_four_arms_table_reads_scores_cuts_and_noise_per_arm(tmp_path):
     # the verdict's score: (971 + 768 + 1,650) / 3 against (608 + 651 + 920) / 3, normalized
     assert rows["TD3"][3] == "0.246 [0.246, 0.246]" and rows["TD3+LEAST"][3] == "0.158 [0.158, 0.158]"
     assert rows["TD3+LEAST"][4] == "0.00 [0.00, 0.00]" and rows["TD3"][4] == "—"
-    assert rows["TD3+LEAST"][6] == "51.2 %"  # 619 of the 1,208 episodes that ended once active
-    assert rows["TD3"][8] == "0.100" and rows["TD3+LEAST"][8] == "0.158"  # σ once active
-    assert rows["TD3"][9] == "212" and rows["TD3+LEAST"][9] == "166"  # steps per training episode
+    assert rows["TD3+LEAST"][5] == "no" and rows["TD3"][5] == "—"  # the verdict's rule on P = 0.00
+    assert rows["TD3+LEAST"][7] == "51.2 %"  # 619 of the 1,208 episodes that ended once active
+    assert rows["TD3"][9] == "0.100" and rows["TD3+LEAST"][9] == "0.158"  # σ once active
+    assert rows["TD3"][10] == "212" and rows["TD3+LEAST"][10] == "166"  # steps per training episode
+    assert "**Plain answer**: not yet; it waits for seeds 0, 1, 2, 4 (1 of 5 have all four arms)." in arms.table(tmp_path)
     assert arms.plot_arms(tmp_path, tmp_path / "arms.png").stat().st_size > 0
     # the copies agree to the end but TD3 parts at 120k: the four share the evaluations through 100k
     assert "Seed 3: the four arms logged the same 5 evaluations, through 100,000 frames, as they must." in arms.table(
         tmp_path)
+
+
+@pytest.mark.parametrize(("least", "cuts", "noise", "answer"), [
+    ("no", "no", "no", "**neither** helps"),
+    ("yes", "yes", "no", "**the cuts** help"),
+    ("no", "unclear", "yes", "**the noise** helps"),
+    ("yes", "yes", "yes", "**the cuts, and the noise, each alone** help"),
+    ("yes", "unclear", "no", "**both together** help (no part alone is a yes)"),
+    ("no", "unclear", "no", "it is **not settled** (unclear: cuts only)"),
+])
+def test_the_walker2d_plain_answer_follows_its_fixed_rule(least, cuts, noise, answer):
+    arms = _load_results_script("walker2d_arms")
+    text = arms.plain_answer({"least": least, "cuts": cuts, "noise": noise}, [0, 1, 2, 3, 4])
+    assert text == (f"**Plain answer** (seeds 0–4, the verdict's rule per arm): on Walker2d at 300k frames, {answer}: "
+                    f"TD3+LEAST {least}, cuts only {cuts}, noise only {noise}.")
+    assert arms.plain_answer({"least": least, "cuts": cuts, "noise": noise}, [0, 1, 2, 3]).endswith(
+        "waits for seed 4 (4 of 5 have all four arms).")
+    with pytest.raises(ValueError, match="helps"):
+        arms.plain_answer({"least": "maybe", "cuts": cuts, "noise": noise}, [0, 1, 2, 3, 4])
 
 
 def test_report_fails_clearly_without_runs(tmp_path):
