@@ -131,14 +131,14 @@ def plain_answer(helps: dict[str, str], seeds: list[int]) -> str:
     if missing:
         return (f"**Plain answer**: not yet; it waits for seed{'s' if len(missing) > 1 else ''} "
                 f"{', '.join(map(str, missing))} ({len(seeds)} of {len(PLANNED_SEEDS)} have all four arms).")
-    cuts, noise, both = helps["cuts"] == "yes", helps["noise"] == "yes", helps["least"] == "yes"
+    cuts, noise, together = helps["cuts"] == "yes", helps["noise"] == "yes", helps["least"] == "yes"
     if cuts and noise:
         answer = "**the cuts, and the noise, each alone** help"
     elif cuts:
         answer = "**the cuts** help"
     elif noise:
         answer = "**the noise** helps"
-    elif both:
+    elif together:
         answer = "**both together** help (no part alone is a yes)"
     elif set(helps.values()) == {"no"}:
         answer = "**neither** helps"
@@ -180,7 +180,8 @@ def table(runs_dir: Path) -> str:
     if not seeds:
         return "No seed has its four arms finished yet."
     rows = arm_rows(seeds)
-    helps = {name: row[5] for name, row in zip(run_pairs.ARMS, rows, strict=True) if name != "vanilla"}
+    column = HEADER.index("helps? (the verdict's rule)")
+    helps = {name: row[column] for name, row in zip(run_pairs.ARMS, rows, strict=True) if name != "vanilla"}
     answer = plain_answer(helps, sorted(seeds))
     return "\n".join(markdown_table(HEADER, rows)) + "\n\n" + answer + "\n\n" + pairing_text(seeds)
 
