@@ -412,6 +412,8 @@ def test_task_presets_and_least_defaults(tmp_path):
         _compose(["env.name=walker-fly", *log])
     with pytest.raises(ValueError, match="noise.sigma_max"):
         _compose(["noise.sigma_max=0.5", *log])
+    with pytest.raises(ValueError, match="least.enabled must be true or false, got 'off'"):
+        _compose(["least.enabled=off", *log])
 
 
 def test_missing_gl_backend_fails_clearly():

@@ -526,6 +526,10 @@ def test_bad_config_fails_before_training(tmp_path):
         ("td3", ["least.clip=median"], "least.clip"),
         ("td3", ["least.noise_only=true", "least.enabled=false"], "least.noise_only"),
         ("td3", ["least.noise_only=sometimes"], "least.noise_only"),
+        ("td3", ["least.enabled=off"], "least.enabled must be true or false, got 'off'"),
+        ("sac", ["least.enabled=0"], "least.enabled must be true or false, got 0"),
+        ("redq", ["least.use_td_weight=no"], "least.use_td_weight"),
+        ("sac", ["compile.compile=yes"], "compile.compile"),
         ("sac", ["least.omega_band=[0.8,0.2]"], "least.omega_band"),
         ("redq", ["least.omega_band=[0,0.75]"], "least.omega_band"),
         ("td3", ["least.omega_band=0.5"], "least.omega_band"),
@@ -538,6 +542,18 @@ def test_bad_config_fails_before_training(tmp_path):
 def test_config_errors_name_the_key(algorithm, overrides, key):
     with pytest.raises(ValueError, match=re.escape(key)):
         resolve(algorithm, *overrides)
+
+
+@pytest.mark.parametrize("config_name", ["td3", "sac", "redq", "drq"])
+def test_every_true_false_key_of_a_recipe_is_checked(config_name):
+    """A new switch in a recipe's yaml must join validation's list, or ``key=off`` would pass as true."""
+    from torchrl_least.training.resume import flatten_config
+    from torchrl_least.training.validation import _SWITCHES
+
+    with hydra.initialize_config_dir(config_dir=str(CONFIG_DIR), version_base=None):
+        defaults = flatten_config(hydra.compose(config_name=config_name))
+    switches = {key for key, value in defaults.items() if isinstance(value, bool)}
+    assert switches and switches <= set(_SWITCHES), sorted(switches - set(_SWITCHES))
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the error raised where CUDA is missing")

@@ -28,6 +28,7 @@ from torchrl_least.training.validation import (
     _number,
     validate_logging,
     validate_stop_rule,
+    validate_switches,
 )
 
 __all__ = ["ALGORITHM", "resolve_drq_config", "validate_drq_config"]
@@ -87,6 +88,7 @@ def _fill_task_defaults(cfg: DictConfig) -> None:
 # -- checks: the shared validators of torchrl_least.training.config -----------------------------
 def validate_drq_config(cfg: DictConfig) -> None:
     """Checks a resolved config; raises a ``ValueError`` naming the first bad key."""
+    validate_switches(cfg)
     _int(cfg, "seed", 0)
     if cfg.get("num_threads") is not None:
         _int(cfg, "num_threads", 1)

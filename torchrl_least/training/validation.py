@@ -17,12 +17,16 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl_least.functional import CLIP_MODES, check_omega_band
 from torchrl_least.training.presets import task_preset
 
-__all__ = ["validate_config", "validate_logging", "validate_stop_rule"]
+__all__ = ["validate_config", "validate_logging", "validate_stop_rule", "validate_switches"]
 
 _LOGGER_BACKENDS = ("csv", "wandb", "tensorboard", "none")
 _WANDB_MODES = ("online", "offline", "disabled")
 _ENV_BACKENDS = ("serial", "parallel")
 _MAZE_REWARDS = ("dense", "l2", "sparse")
+# every recipe's true/false keys (those a config lacks are skipped)
+_SWITCHES = ("least.enabled", "least.noise_only", "least.use_td_weight", "env.maze_continuing_task",
+             "optim.fused_adam", "network.critic_layer_norm", "checkpoint.save_buffer", "compile.compile",
+             "compile.cudagraphs")
 
 
 def _is_int(value: Any) -> bool:
@@ -61,6 +65,18 @@ def _frames_list(cfg: DictConfig, key: str, total: int | None = None) -> list[in
     return items
 
 
+def validate_switches(cfg: DictConfig) -> None:
+    """Checks that every true/false key the config has is ``true`` or ``false`` (every recipe).
+
+    A string such as ``"off"`` (Hydra reads ``least.enabled=off`` so) is truthy: unchecked,
+    the vanilla baseline asked for would run with LEAST on.
+    """
+    for key in _SWITCHES:
+        value = OmegaConf.select(cfg, key, default=False)
+        if not isinstance(value, bool):
+            raise ValueError(f"{key} must be true or false, got {value!r}")
+
+
 def _choice(cfg: DictConfig, key: str, choices: Sequence) -> Any:
     value = OmegaConf.select(cfg, key)
     if value not in choices:
@@ -89,6 +105,7 @@ def validate_config(cfg: DictConfig, algorithm: str) -> None:
     ``least.init_episodes <= least.max_episodes``, batches divisible among the envs, ...),
     the devices, and that LEAST has a time limit to work with.
     """
+    validate_switches(cfg)
     device = _validate_run(cfg)
     total, per_batch = _validate_collector(cfg)
     _validate_optim(cfg, algorithm, per_batch, device)
@@ -118,7 +135,6 @@ def _validate_run(cfg: DictConfig) -> torch.device:
             )
         raise ValueError(f"env.max_episode_steps must be an int >= 1, got {steps!r}")
     _choice(cfg, "env.maze_reward_type", _MAZE_REWARDS)
-    _choice(cfg, "env.maze_continuing_task", (True, False))
     return device
 
 
@@ -167,8 +183,6 @@ def _validate_optim(cfg: DictConfig, algorithm: str, per_batch: int, device: tor
     _choice(cfg, "optim.loss_function", ("l1", "l2", "smooth_l1"))
     if "fused_loss" in cfg.optim:
         _choice(cfg, "optim.fused_loss", ("auto", True, False))
-    if "fused_adam" in cfg.optim:
-        _choice(cfg, "optim.fused_adam", (True, False))
     if "precision" in cfg.optim and _choice(cfg, "optim.precision", ("fp32", "bf16")) == "bf16":
         from torchrl_least.training.updates import bf16_unsupported
 
@@ -269,4 +283,3 @@ def _validate_least(cfg: DictConfig, total: int) -> None:
     _int(cfg, "least.entropy_bins", 2)
     _int(cfg, "least.noise_window", 1)
     _int(cfg, "least.early_step", 1)
-    _choice(cfg, "least.noise_only", (False, True))
