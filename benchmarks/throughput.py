@@ -293,6 +293,24 @@ def table(args: argparse.Namespace) -> None:
         rss = max(run.peak_rss_mib for run in runs)
         print(f"| {label} | {fps:.1f} | {ratios['plain']} | {ratios['sb3']} | {on_off} | {bf16_ratio} | {rss:.0f} | "
               f"{' '.join(f'{r.fps:.1f}' for r in runs)} |")
+    for (who, algorithm, least, precision), runs in results.items():
+        if least:
+            paired = paired_ratios(runs, results[(who, algorithm, False, precision)])
+            what = "LEAST" if who == "ours" else "LEAST's value forwards"
+            print(f"{LABELS.get(who, who)} {algorithm.upper()}, {what} on / off repeat by repeat: "
+                  f"{' '.join(f'{ratio:.3f}' for ratio in paired)}; median {statistics.median(paired):.3f}")
+
+
+def paired_ratios(on: list[Run], off: list[Run]) -> list[float]:
+    """Each repeat's on / off: the two ran back to back, so a slow drift of the machine cancels in the pair.
+
+    Examples:
+        >>> paired_ratios([Run(90.0, 1.0), Run(120.0, 1.0)], [Run(100.0, 1.0), Run(100.0, 1.0)])
+        [0.9, 1.2]
+    """
+    if len(on) != len(off):
+        raise ValueError(f"on and off need one run per repeat each, got {len(on)} and {len(off)}")
+    return [on_run.fps / off_run.fps for on_run, off_run in zip(on, off, strict=True)]
 
 
 def multirun(args: argparse.Namespace) -> None:

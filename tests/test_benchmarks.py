@@ -18,6 +18,7 @@ from torchrl_least.training import resolve_config
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+import collection_overhead  # noqa: E402
 import droq_fused  # noqa: E402
 import layer_forms  # noqa: E402
 import least_overhead  # noqa: E402
@@ -168,6 +169,18 @@ def test_throughput_table_gives_ours_over_the_plain_loop_and_sb3(monkeypatch, ca
     assert rows["plain loop SAC"][4] == ""
     assert set(rows) == {"ours SAC", "ours SAC + LEAST", "plain loop SAC", "plain loop SAC + LEAST's value forwards",
                          "SB3 SAC"}
+
+
+def test_throughput_pairs_each_repeats_on_with_its_off(monkeypatch, capsys):
+    on_fps, off_fps = iter([90.0, 120.0]), iter([100.0, 80.0])
+    monkeypatch.setattr(throughput, "run_recipe", lambda algorithm, least, args, workdir, precision: throughput.Run(
+        next(on_fps if least else off_fps), 1.0))
+    throughput.table(throughput.parse_args(["--algorithms", "td3", "--repeats", "2", "--no-sb3", "--no-plain"]))
+    out = capsys.readouterr().out
+    assert "ours TD3, LEAST on / off repeat by repeat: 0.900 1.500; median 1.200" in out
+    assert "| ours TD3 + LEAST | 105.0 |  |  | 1.167 |" in out  # the medians' ratio, beside the pairs'
+    with pytest.raises(ValueError, match="one run per repeat"):
+        throughput.paired_ratios([throughput.Run(1.0, 1.0)], [])
 
 
 @pytest.mark.parametrize("choice", list(threads.CHOICES))
@@ -352,3 +365,17 @@ def test_layer_forms_compute_the_same_values_and_gradients(count):
         for critic, layer in enumerate(layers):
             torch.testing.assert_close(weight.grad[critic], layer.weight.grad)
             torch.testing.assert_close(bias.grad[critic], layer.bias.grad)
+
+
+def test_collection_overhead_times_an_active_least_in_batched_envs(capsys):
+    """Two envs, 10-step episodes: each LEAST mode is active after the warm-up; nothing is timed here."""
+    medians = collection_overhead.main(["--num-envs", "2", "--frames-per-batch", "20", "--repeats", "2",
+                                        "--max-episode-steps", "10"])
+    assert set(medians) == set(collection_overhead.MODES) and all(value > 0 for value in medians.values())
+    out = capsys.readouterr().out
+    assert "2 env(s)" in out and "LEAST's cost:" in out
+    args = collection_overhead.parse_args(["--num-envs", "2", "--frames-per-batch", "20", "--max-episode-steps", "10"])
+    collector, least = collection_overhead.build("td3", "full hook", args)
+    assert next(collector).batch_size == (2, 10) and least.value_hook is not None  # two envs stepped together
+    with pytest.raises(SystemExit):
+        collection_overhead.parse_args(["--num-envs", "8", "--frames-per-batch", "500"])
