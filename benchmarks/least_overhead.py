@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import copy
 import math
-import platform
 import statistics
 import time
 
@@ -36,6 +35,7 @@ import torch
 from layer_forms import time_alternating  # a sibling script (this folder)
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
+from throughput import cpu_model  # a sibling script too
 from torchrl.data import Bounded
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 from torchrl.modules import MLP, ValueOperator
@@ -208,7 +208,7 @@ def main():
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    print(f"# LEAST per-step overhead — torch {torch.__version__}, {platform.processor() or platform.machine()}, "
+    print(f"# LEAST per-step overhead — torch {torch.__version__}, {cpu_model()}, "
           f"{torch.get_num_threads()} threads, max_episodes={args.max_episodes}, L={args.max_steps}")
     rows = []
     for num_envs in (1, 8):

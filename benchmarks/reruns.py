@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -32,6 +31,8 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from throughput import cpu_model  # noqa: E402 - a sibling script (this folder)
 
 from torchrl_least.analysis import read_scalars  # noqa: E402
 from torchrl_least.training import STOP_STEPS_FILE, find_checkpoint, load_checkpoint  # noqa: E402
@@ -101,7 +102,7 @@ def main() -> int:
     parser.add_argument("--against", default=None, metavar="REF",
                         help="run the second run with the code of this commit (checks a refactor)")
     args = parser.parse_args()
-    print(f"[reruns] {platform.machine()} {platform.processor() or ''}, torch {torch.__version__}, "
+    print(f"[reruns] {cpu_model()}, torch {torch.__version__}, "
           f"{args.algorithm} on {args.task}, {args.frames} frames, seed {args.seed}")
     start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:

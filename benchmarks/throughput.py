@@ -228,15 +228,32 @@ RUNNERS = {"sb3": run_sb3, "plain": run_plain}
 LABELS = {"sb3": "SB3", "plain": "plain loop"}
 
 
-def cpu_model() -> str:
-    """The CPU's model name (``/proc/cpuinfo``), or the platform's processor string elsewhere."""
+ISA_FLAGS = {"avx2": "AVX2", "avx512f": "AVX-512", "avx512_bf16": "AVX512-BF16", "amx_bf16": "AMX-BF16"}
+
+
+def cpu_model(cpuinfo: str | None = None) -> str:
+    """The CPU's model name, family / model and vector extensions (``/proc/cpuinfo``).
+
+    The name alone does not tell CPU types apart ("AMD EPYC" is AVX2-only on some hosts and
+    AVX-512 with bf16 on others), and floating point differs between them.
+
+    Examples:
+        >>> cpu_model("model name\t: AMD EPYC\ncpu family\t: 26\nmodel\t\t: 2\nflags\t\t: fpu avx2 avx512f")
+        'AMD EPYC (family 26 model 2; AVX2, AVX-512)'
+    """
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+        text = Path("/proc/cpuinfo").read_text() if cpuinfo is None else cpuinfo
     except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
+        return platform.processor() or "unknown CPU"
+    fields: dict[str, str] = {}
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        fields.setdefault(key.strip(), value.strip())
+    if "model name" not in fields:
+        return platform.processor() or "unknown CPU"
+    flags = set(fields.get("flags", "").split())
+    isa = ", ".join(name for flag, name in ISA_FLAGS.items() if flag in flags) or "no AVX2"
+    return f"{fields['model name']} (family {fields.get('cpu family', '?')} model {fields.get('model', '?')}; {isa})"
 
 
 def machine() -> str:

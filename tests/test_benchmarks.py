@@ -379,3 +379,13 @@ def test_collection_overhead_times_an_active_least_in_batched_envs(capsys):
     assert next(collector).batch_size == (2, 10) and least.value_hook is not None  # two envs stepped together
     with pytest.raises(SystemExit):
         collection_overhead.parse_args(["--num-envs", "8", "--frames-per-batch", "500"])
+
+
+def test_cpu_model_tells_cpu_types_with_one_name_apart():
+    def cpuinfo(family, flags):
+        return f"processor\t: 0\nmodel name\t: AMD EPYC\ncpu family\t: {family}\nmodel\t\t: 1\nflags\t\t: {flags}\n"
+
+    old, new = throughput.cpu_model(cpuinfo(23, "fpu avx2 fma")), throughput.cpu_model(cpuinfo(26, "avx2 avx512f avx512_bf16"))
+    assert old == "AMD EPYC (family 23 model 1; AVX2)"
+    assert new == "AMD EPYC (family 26 model 1; AVX2, AVX-512, AVX512-BF16)"
+    assert "AMX-BF16" in throughput.cpu_model(cpuinfo(6, "avx2 avx512f avx512_bf16 amx_bf16"))
