@@ -160,9 +160,9 @@ def _recipe_update(recipe, cfg, name: str, algorithm: str, obs_dim: int, action_
     return update
 
 
-def time_updates(algorithm: str, device: str, updates: int, repeats: int, batch_size: int = 256,
-                 variants: tuple[str, ...] = ("TorchRL", "fused")) -> dict[str, float]:
-    """Median ms per update for each of ``variants``.
+def make_updates(algorithm: str, device: str, batch_size: int = 256,
+                 variants: tuple[str, ...] = ("TorchRL", "fused")) -> tuple[dict, object]:
+    """``({variant: update function}, batch)``: fresh networks per variant, one HalfCheetah-sized batch.
 
     ``"TorchRL"``: TorchRL's loss; ``"fused"``: its fused view (the recipes' default);
     ``"fused+compile"``: the fused update step under ``torch.compile`` (default mode; the
@@ -194,12 +194,22 @@ def time_updates(algorithm: str, device: str, updates: int, repeats: int, batch_
                  "done": torch.zeros(batch_size, 1, dtype=torch.bool),
                  "terminated": torch.zeros(batch_size, 1, dtype=torch.bool)},
     }, [batch_size]).to(dev)
-    results = {}
+    updates = {}
     for name in variants:
         if name in PLAIN_VARIANTS:
-            update = plain_td3_update(cfg, obs_dim, action_dim, dev, compile_losses=name == "plain+compile")
+            updates[name] = plain_td3_update(cfg, obs_dim, action_dim, dev, compile_losses=name == "plain+compile")
         else:
-            update = _recipe_update(recipe, cfg, name, algorithm, obs_dim, action_dim, spec, dev)
+            updates[name] = _recipe_update(recipe, cfg, name, algorithm, obs_dim, action_dim, spec, dev)
+    return updates, batch
+
+
+def time_updates(algorithm: str, device: str, updates: int, repeats: int, batch_size: int = 256,
+                 variants: tuple[str, ...] = ("TorchRL", "fused")) -> dict[str, float]:
+    """Median ms per update for each of ``variants`` (see :func:`make_updates`)."""
+    dev = torch.device(device)
+    functions, batch = make_updates(algorithm, device, batch_size, variants)
+    results = {}
+    for name, update in functions.items():
         warmup_start = time.perf_counter()
         for _ in range(10):
             update(batch)
@@ -219,6 +229,26 @@ def time_updates(algorithm: str, device: str, updates: int, repeats: int, batch_
     return results
 
 
+MATMUL_OPS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm")
+
+
+def matmul_ms(update, batch, updates: int = 50) -> float:
+    """ms per update spent in matrix products (CPU self time under ``torch.profiler``).
+
+    The part of an update that no Python, fusion or compilation removes at fp32: the same
+    shapes go through the same BLAS whichever form the networks take. The profiler adds a
+    constant per op, which the products (100 µs and more each at batch 256) barely feel.
+    """
+    from torch.profiler import ProfilerActivity, profile
+
+    for _ in range(10):
+        update(batch)
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(updates):
+            update(batch)
+    return sum(event.self_cpu_time_total for event in prof.key_averages() if event.key in MATMUL_OPS) / updates / 1e3
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--algorithm", default="sac", choices=["td3", "sac", "redq"])
@@ -229,6 +259,8 @@ def main() -> None:
     parser.add_argument("--train-frames", type=int, default=3000)
     parser.add_argument("--variants", nargs="+", default=["TorchRL", "fused"], choices=VARIANTS,
                         help="update paths to time (quote the ones with spaces)")
+    parser.add_argument("--matmul-share", action="store_true",
+                        help="also profile each variant: ms per update in matrix products (CPU)")
     args = parser.parse_args()
     if args.updates < 1 or args.repeats < 1:
         parser.error("--updates and --repeats must be >= 1")
@@ -237,6 +269,12 @@ def main() -> None:
     timings = time_updates(args.algorithm, args.device, args.updates, args.repeats, variants=tuple(args.variants))
     for label, ms in timings.items():
         print(f"{args.algorithm.upper()} update at batch 256, {label:13s}: {ms:7.2f} ms  ({1e3 / ms:6.0f} updates/s)")
+    if args.matmul_share:
+        functions, batch = make_updates(args.algorithm, args.device, variants=tuple(args.variants))
+        for label, update in functions.items():
+            products = matmul_ms(update, batch)
+            print(f"{args.algorithm.upper()} update, {label:13s}: matrix products {products:5.2f} ms per update, "
+                  f"{products / timings[label]:.0%} of the timed {timings[label]:.2f} ms")
     if args.update_only:
         return
     import tempfile

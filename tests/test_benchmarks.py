@@ -389,3 +389,10 @@ def test_cpu_model_tells_cpu_types_with_one_name_apart():
     assert old == "AMD EPYC (family 23 model 1; AVX2)"
     assert new == "AMD EPYC (family 26 model 1; AVX2, AVX-512, AVX512-BF16)"
     assert "AMX-BF16" in throughput.cpu_model(cpuinfo(6, "avx2 avx512f avx512_bf16 amx_bf16"))
+
+
+def test_matmul_share_finds_the_products_of_both_update_forms():
+    """The fused form runs baddbmm, the plain one addmm / mm: both must be counted (nothing is timed)."""
+    functions, batch = update_device_check.make_updates("td3", "cpu", batch_size=32, variants=("fused", "plain"))
+    for update in functions.values():
+        assert update_device_check.matmul_ms(update, batch, updates=2) > 0.0
