@@ -232,7 +232,7 @@ ISA_FLAGS = {"avx2": "AVX2", "avx512f": "AVX-512", "avx512_bf16": "AVX512-BF16",
 
 
 def cpu_model(cpuinfo: str | None = None) -> str:
-    """The CPU's model name, family / model and vector extensions (``/proc/cpuinfo``).
+    r"""The CPU's model name, family / model and vector extensions (``/proc/cpuinfo``).
 
     The name alone does not tell CPU types apart ("AMD EPYC" is AVX2-only on some hosts and
     AVX-512 with bf16 on others), and floating point differs between them.
