@@ -256,6 +256,29 @@ def cpu_model(cpuinfo: str | None = None) -> str:
     return f"{fields['model name']} (family {fields.get('cpu family', '?')} model {fields.get('model', '?')}; {isa})"
 
 
+def matmul_probe_us(size: int = 256, calls: int = 200) -> float:
+    """Median µs of one ``size``³ fp32 matmul at one thread: a figure of how busy the machine is.
+
+    Compute-bound and steady on a quiet machine (within a few %), it grows when other tenants
+    share the cores' caches or memory: printed before and after a table, it says whether that
+    table ran on a quiet machine. Compare it within one machine only.
+    """
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        a, b = torch.randn(size, size), torch.randn(size, size)
+        times = []
+        for _ in range(calls):
+            start = time.perf_counter()
+            torch.mm(a, b)
+            times.append(time.perf_counter() - start)
+    finally:
+        torch.set_num_threads(threads)
+    return statistics.median(times) * 1e6
+
+
 def machine() -> str:
     import torch
 
@@ -276,6 +299,7 @@ def table(args: argparse.Namespace) -> None:
     if args.with_redq:
         configs.append(("ours", "redq", False, "fp32"))
     results: dict[tuple, list[Run]] = {}
+    probe_before = matmul_probe_us()
     with tempfile.TemporaryDirectory(prefix="throughput_") as tmp:
         for repeat in range(args.repeats):
             # reverse the order every other repeat: a drift in machine load then hits all alike
@@ -292,7 +316,8 @@ def table(args: argparse.Namespace) -> None:
     threads = args.threads if args.threads is not None else "torch default"
     envs = "one env" if args.num_envs == 1 else f"{args.num_envs} envs (ours), one (plain loop, SB3)"
     print(f"\n{machine()}; {args.env}, UTD 1, batch 256, 256-256, {envs}, {args.warmup_frames} warm-up + "
-          f"{args.train_frames} training frames per run, threads: {threads}, median of {args.repeats}\n")
+          f"{args.train_frames} training frames per run, threads: {threads}, median of {args.repeats}; "
+          f"a one-thread 256³ matmul took {probe_before:.0f} µs before the runs and {matmul_probe_us():.0f} after\n")
     print("| run | frames/s (median) | × plain loop | × SB3 | LEAST on / off | bf16 / fp32 | peak RSS (MiB) | runs |")
     print("|---|---|---|---|---|---|---|---|")
     for config, runs in results.items():

@@ -178,6 +178,7 @@ def test_throughput_pairs_each_repeats_on_with_its_off(monkeypatch, capsys):
     throughput.table(throughput.parse_args(["--algorithms", "td3", "--repeats", "2", "--no-sb3", "--no-plain"]))
     out = capsys.readouterr().out
     assert "ours TD3, LEAST on / off repeat by repeat: 0.900 1.500; median 1.200" in out
+    assert "a one-thread 256³ matmul took" in out  # how busy the machine was, before and after
     assert "| ours TD3 + LEAST | 105.0 |  |  | 1.167 |" in out  # the medians' ratio, beside the pairs'
     with pytest.raises(ValueError, match="one run per repeat"):
         throughput.paired_ratios([throughput.Run(1.0, 1.0)], [])
@@ -396,3 +397,11 @@ def test_matmul_share_finds_the_products_of_both_update_forms():
     functions, batch = update_device_check.make_updates("td3", "cpu", batch_size=32, variants=("fused", "plain"))
     for update in functions.values():
         assert update_device_check.matmul_ms(update, batch, updates=2) > 0.0
+
+
+def test_matmul_probe_times_one_thread_and_gives_the_threads_back():
+    import torch
+
+    threads = torch.get_num_threads()
+    assert throughput.matmul_probe_us(size=32, calls=5) > 0.0
+    assert torch.get_num_threads() == threads
