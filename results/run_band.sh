@@ -68,12 +68,9 @@ RUN=$DIR/${AGENT}_seed$SEED
 if [[ -e $RUN/DONE ]]; then echo "[run_band] $RUN is done"; exit 0; fi
 mkdir -p "$RUN"
 # Floating-point results differ between CPU types: every arm of a seed must run on one. The model
-# name alone does not tell them apart ("AMD EPYC" is AVX2-only on some hosts, AVX-512 on others).
-cpuinfo_field() { sed -n "/^$1[[:space:]]*:/{s/^[^:]*: *//p;q}" /proc/cpuinfo; }
-FLAGS=" $(cpuinfo_field flags) "
-ISA=""
-for flag in avx2 avx512f avx512_bf16 amx_bf16; do [[ $FLAGS == *" $flag "* ]] && ISA+="${ISA:+ }$flag"; done
-CPU="$(cpuinfo_field 'model name') (family $(cpuinfo_field 'cpu family') model $(cpuinfo_field model); ${ISA:-no avx2})"
+# name alone does not tell them apart ("AMD EPYC" is AVX2-only on some hosts, AVX-512 on others), so
+# the benchmarks' CPU type (name, family, model, vector extensions) is what cpu.txt records.
+CPU=$(.venv/bin/python -c 'import sys; sys.path.insert(0, "benchmarks"); from throughput import cpu_model; print(cpu_model())')
 if [[ -s $RUN/cpu.txt ]] && ! grep -qxF "$CPU" "$RUN/cpu.txt"; then
   echo "[run_band] $RUN started on '$(head -1 "$RUN/cpu.txt")', this machine is '$CPU': not resuming here" >&2
   exit 3
