@@ -1,12 +1,22 @@
-"""Collection-only cost of LEAST inside a recipe: ms per frame with LEAST off, with a stand-in hook, and on.
+"""Collection-only cost of LEAST inside a recipe, split into the entries it writes, its rule and its hook.
 
-Builds a recipe's training env, policy and collector (no updates, no replay buffer) three times:
-LEAST off; LEAST on with a constant stand-in value hook (the transform, its keys and specs, and
-the collector's handling of them, without the networks' forward); and LEAST on with the real
-``LEASTValueHook``. A warm-up finishes one episode in every env, so LEAST is active (and may
-cut) for every timed batch; the script fails if it is not. Batches of ``--frames-per-batch``
-frames are collected in alternating order; the median ms per frame is printed, and LEAST's
-cost per frame (full hook − off) beside it.
+Builds a recipe's training env, policy and collector (no updates, no replay buffer) four times:
+
+- ``off``: LEAST off;
+- ``entries only``: a transform that writes LEAST's five ``("least", ...)`` entries at every step
+  through LEAST's own write path, with no decision, so the exploration module reads β as with
+  LEAST: what TorchRL's env wrapper and collector pay to carry the entries;
+- ``stand-in hook``: LEAST on with a stand-in value hook writing a constant Q̂ and G (the rule, its
+  bookkeeping and the entries, without the networks' forward); a constant Q̂ never falls below
+  its own threshold, so this run cuts nothing and its episodes are as long as the ``off`` run's;
+- ``full hook``: LEAST on with the real ``LEASTValueHook``.
+
+A warm-up finishes one episode in every env, so LEAST is active (and may cut) for every timed
+batch; the script fails if it is not, or if the stand-in cut. Batches of ``--frames-per-batch``
+frames are collected in alternating order; the median ms per frame is printed, LEAST's cost per
+frame (full hook − off), and its split: the entries (entries only − off), the rule (stand-in −
+entries only) and the hook's forwards (full − stand-in). Cuts shorten episodes, so the full-hook
+run also pays for more resets; its cuts are printed.
 
     OMP_NUM_THREADS=1 MUJOCO_GL=egl python benchmarks/collection_overhead.py --algorithm td3
     OMP_NUM_THREADS=1 MUJOCO_GL=egl python benchmarks/collection_overhead.py --num-envs 8 --frames-per-batch 1000
@@ -21,13 +31,14 @@ import time
 from pathlib import Path
 
 import hydra
+import numpy as np
 import torch
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 sys.path.insert(0, str(RECIPES))
 
-from torchrl_least import LEAST_KEYS  # noqa: E402
+from torchrl_least import LEAST, LEAST_KEYS  # noqa: E402
 from torchrl_least.training import (  # noqa: E402
     make_collector,
     make_critic,
@@ -38,19 +49,33 @@ from torchrl_least.training import (  # noqa: E402
     resolve_config,
 )
 
-MODES = ("off", "stand-in hook", "full hook")
+MODES = ("off", "entries only", "stand-in hook", "full hook")
 
 
 class ConstantValues(TensorDictModuleBase):
-    """Writes a constant Q̂ and G: LEAST's bookkeeping without any network."""
+    """Writes a constant Q̂ and G: LEAST's bookkeeping without any network.
+
+    Q̂ = 1 at every step makes every stored column's median 1 and the threshold at most
+    0.75 (the band's top), so the rule runs in full and never cuts.
+    """
 
     in_keys = ["observation"]
     out_keys = [LEAST_KEYS.q, LEAST_KEYS.td_error]
 
     def forward(self, tensordict):
-        tensordict.set(LEAST_KEYS.q, torch.rand(*tensordict.batch_size, 1))
+        tensordict.set(LEAST_KEYS.q, torch.ones(*tensordict.batch_size, 1))
         tensordict.set(LEAST_KEYS.td_error, torch.ones(*tensordict.batch_size, 1))
         return tensordict
+
+
+class EntriesOnly(LEAST):
+    """LEAST's entries, written at every step through its write path (τ NaN, no cut), with no rule."""
+
+    def _step(self, tensordict, next_tensordict):
+        num_envs = next_tensordict.batch_size.numel()
+        no = np.zeros(num_envs, dtype=bool)
+        self._write_outputs(next_tensordict, np.full((3, num_envs), np.nan, dtype=np.float32), no, no)
+        return next_tensordict
 
 
 def build(algorithm: str, mode: str, args: argparse.Namespace):
@@ -77,6 +102,8 @@ def build(algorithm: str, mode: str, args: argparse.Namespace):
     loss_module = recipe.make_loss_module(cfg, actor, critic, spec)[0]
     least = make_least(cfg, loss_module)
     if least is not None:
+        if mode == "entries only":
+            least = EntriesOnly(None, max_episode_steps=least.max_episode_steps)
         if mode == "stand-in hook":
             least.value_hook = ConstantValues()
         env.append_transform(least)
@@ -109,7 +136,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         # the warm-up: one finished episode per env fills LEAST's reflection set, so it is active from here
         next(collector)
         batches = 1
-        while least is not None and not least.active:
+        while mode in ("stand-in hook", "full hook") and not least.active:
             if batches * args.frames_per_batch > 2 * args.num_envs * least.max_episode_steps:
                 raise RuntimeError(f"{mode}: LEAST is not active after {batches} warm-up batches "
                                    f"(its reflection set holds {least.reflection_set.num_stored} episodes)")
@@ -127,9 +154,12 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     for mode in MODES:
         runs = " ".join(f"{x:.2f}" for x in sorted(ms_per_frame[mode]))
         print(f"{mode:<14} {medians[mode]:6.2f} ms/frame   ({runs})")
-    cuts = built["full hook"][1].num_cuts
-    print(f"LEAST's cost: {medians['full hook'] - medians['off']:.3f} ms per frame "
-          f"(stand-in hook: {medians['stand-in hook'] - medians['off']:.3f}); the full-hook run cut {cuts} episodes")
+    stand_in_cuts, cuts = built["stand-in hook"][1].num_cuts, built["full hook"][1].num_cuts
+    if stand_in_cuts:
+        raise RuntimeError(f"the stand-in hook's run cut {stand_in_cuts} episodes: its row is not the rule's cost alone")
+    print(f"LEAST's cost: {medians['full hook'] - medians['off']:.3f} ms per frame = entries "
+          f"{medians['entries only'] - medians['off']:.3f} + rule {medians['stand-in hook'] - medians['entries only']:.3f}"
+          f" + hook {medians['full hook'] - medians['stand-in hook']:.3f}; the full-hook run cut {cuts} episodes")
     return medians
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 import hydra
 import pytest
 
+from torchrl_least import LEAST_KEYS
 from torchrl_least.training import resolve_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -378,6 +379,18 @@ def test_collection_overhead_times_an_active_least_in_batched_envs(capsys):
     args = collection_overhead.parse_args(["--num-envs", "2", "--frames-per-batch", "20", "--max-episode-steps", "10"])
     collector, least = collection_overhead.build("td3", "full hook", args)
     assert next(collector).batch_size == (2, 10) and least.value_hook is not None  # two envs stepped together
+    # the entries-only transform carries LEAST's five entries, with no decision in them
+    collector, entries_only = collection_overhead.build("td3", "entries only", args)
+    batch = next(collector)
+    assert isinstance(entries_only, collection_overhead.EntriesOnly)
+    five = (LEAST_KEYS.q, LEAST_KEYS.td_error, LEAST_KEYS.threshold, LEAST_KEYS.stopped, LEAST_KEYS.stop_rate)
+    assert set(batch["next", "least"].keys()) == {key[1] for key in five}
+    assert batch["next", *LEAST_KEYS.threshold].isnan().all() and not batch["next", *LEAST_KEYS.stopped].any()
+    # the stand-in's constant Q̂ never cuts (main raises if it does), so its episodes run to the limit
+    collector, stand_in = collection_overhead.build("td3", "stand-in hook", args)
+    for _ in range(3):
+        batch = next(collector)
+    assert stand_in.active and stand_in.num_cuts == 0 and not batch["next", "truncated"][:, :-1].any()
     with pytest.raises(SystemExit):
         collection_overhead.parse_args(["--num-envs", "8", "--frames-per-batch", "500"])
 
