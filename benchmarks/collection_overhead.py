@@ -1,8 +1,11 @@
 """Collection-only cost of LEAST inside a recipe, split into the entries it writes, its rule and its hook.
 
-Builds a recipe's training env, policy and collector (no updates, no replay buffer) four times:
+Builds a recipe's training env, policy and collector (no updates, no replay buffer) five times:
 
 - ``off``: LEAST off;
+- ``stop rate only``: a transform that declares and writes ``("least", "stop_rate")`` alone (what
+  the exploration module reads), so ``entries only`` minus this row is what carrying LEAST's
+  other four entries costs: what a LEAST writing fewer entries would save;
 - ``entries only``: a transform that writes LEAST's five ``("least", ...)`` entries at every step
   through LEAST's own write path, with no decision, so the exploration module reads β as with
   LEAST: what TorchRL's env wrapper and collector pay to carry the entries;
@@ -14,8 +17,9 @@ Builds a recipe's training env, policy and collector (no updates, no replay buff
 A warm-up finishes one episode in every env, so LEAST is active (and may cut) for every timed
 batch; the script fails if it is not, or if the stand-in cut. Batches of ``--frames-per-batch``
 frames are collected in alternating order; the median ms per frame is printed, LEAST's cost per
-frame (full hook − off), and its split: the entries (entries only − off), the rule (stand-in −
-entries only) and the hook's forwards (full − stand-in). Cuts shorten episodes, so the full-hook
+frame (full hook − off), and its split: the entries (entries only − off, of which the four
+besides β: entries only − stop rate only), the rule (stand-in − entries only) and the hook's
+forwards (full − stand-in). Cuts shorten episodes, so the full-hook
 run also pays for more resets; its cuts are printed.
 
     OMP_NUM_THREADS=1 MUJOCO_GL=egl python benchmarks/collection_overhead.py --algorithm td3
@@ -33,7 +37,10 @@ from pathlib import Path
 import hydra
 import numpy as np
 import torch
+from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+from torchrl.data import Bounded, Composite
+from torchrl.envs import Transform
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 sys.path.insert(0, str(RECIPES))
@@ -49,7 +56,7 @@ from torchrl_least.training import (  # noqa: E402
     resolve_config,
 )
 
-MODES = ("off", "entries only", "stand-in hook", "full hook")
+MODES = ("off", "stop rate only", "entries only", "stand-in hook", "full hook")
 
 
 class ConstantValues(TensorDictModuleBase):
@@ -78,6 +85,28 @@ class EntriesOnly(LEAST):
         return next_tensordict
 
 
+class StopRateOnly(Transform):
+    """Declares and writes ``("least", "stop_rate")`` alone (β = 0): the one entry the policy reads."""
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        shape = (*observation_spec.shape, 1)
+        observation_spec[LEAST_KEYS.stop_rate[0]] = Composite(
+            {LEAST_KEYS.stop_rate[1]: Bounded(0.0, 1.0, shape=shape, dtype=torch.float32)}, shape=observation_spec.shape
+        )
+        return observation_spec
+
+    def _write(self, tensordict):
+        stop_rate = torch.zeros(*tensordict.batch_size, 1)
+        tensordict.set(LEAST_KEYS.stop_rate[0], TensorDict({LEAST_KEYS.stop_rate[1]: stop_rate}, tensordict.batch_size))
+        return tensordict
+
+    def _reset(self, tensordict, tensordict_reset):
+        return self._write(tensordict_reset)
+
+    def _step(self, tensordict, next_tensordict):
+        return self._write(next_tensordict)
+
+
 def build(algorithm: str, mode: str, args: argparse.Namespace):
     """``(collector iterator, LEAST transform or None)`` for one mode."""
     import importlib
@@ -102,6 +131,8 @@ def build(algorithm: str, mode: str, args: argparse.Namespace):
     loss_module = recipe.make_loss_module(cfg, actor, critic, spec)[0]
     least = make_least(cfg, loss_module)
     if least is not None:
+        if mode == "stop rate only":
+            least = StopRateOnly()
         if mode == "entries only":
             least = EntriesOnly(None, max_episode_steps=least.max_episode_steps)
         if mode == "stand-in hook":
@@ -160,6 +191,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     print(f"LEAST's cost: {medians['full hook'] - medians['off']:.3f} ms per frame = entries "
           f"{medians['entries only'] - medians['off']:.3f} + rule {medians['stand-in hook'] - medians['entries only']:.3f}"
           f" + hook {medians['full hook'] - medians['stand-in hook']:.3f}; the full-hook run cut {cuts} episodes")
+    print(f"of the entries, the four besides β: {medians['entries only'] - medians['stop rate only']:.3f} ms per frame")
     return medians
 
 

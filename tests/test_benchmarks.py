@@ -21,6 +21,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import collection_overhead  # noqa: E402
 import droq_fused  # noqa: E402
+import gc_pauses  # noqa: E402
 import layer_forms  # noqa: E402
 import least_overhead  # noqa: E402
 import plain_loop  # noqa: E402
@@ -386,6 +387,8 @@ def test_collection_overhead_times_an_active_least_in_batched_envs(capsys):
     five = (LEAST_KEYS.q, LEAST_KEYS.td_error, LEAST_KEYS.threshold, LEAST_KEYS.stopped, LEAST_KEYS.stop_rate)
     assert set(batch["next", "least"].keys()) == {key[1] for key in five}
     assert batch["next", *LEAST_KEYS.threshold].isnan().all() and not batch["next", *LEAST_KEYS.stopped].any()
+    collector, _ = collection_overhead.build("td3", "stop rate only", args)
+    assert set(next(collector)["next", "least"].keys()) == {LEAST_KEYS.stop_rate[1]}  # what the policy reads, alone
     # the stand-in's constant Q̂ never cuts (main raises if it does), so its episodes run to the limit
     collector, stand_in = collection_overhead.build("td3", "stand-in hook", args)
     for _ in range(3):
@@ -418,3 +421,16 @@ def test_matmul_probe_times_one_thread_and_gives_the_threads_back():
     threads = torch.get_num_threads()
     assert throughput.matmul_probe_us(size=32, calls=5) > 0.0
     assert torch.get_num_threads() == threads
+
+
+def test_gc_pauses_runs_the_recipe_with_its_freeze_and_without(capsys):
+    """Two tiny TD3 runs in fresh processes: the run as it is freezes its built objects, the other arm none."""
+    results = gc_pauses.main(["--repeats", "1", "--warmup-frames", "100", "--train-frames", "200",
+                              "--frames-per-batch", "100"])
+    freeze, no_freeze = results["freeze"][0], results["no freeze"][0]
+    assert freeze["frozen"] > 10_000 and no_freeze["frozen"] == 0
+    for result in (freeze, no_freeze):
+        assert result["loop_s"] > 0 and 0 <= result["share"] < 1 and len(result["counts"]) == 3
+    assert "| freeze |" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        gc_pauses.parse_args(["--train-frames", "150", "--frames-per-batch", "100"])

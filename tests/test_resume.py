@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import ast
+import gc
 import hashlib
 import os
 import subprocess
 import sys
+import weakref
 from pathlib import Path
 
 import hydra
@@ -14,10 +16,13 @@ import pytest
 from omegaconf import OmegaConf
 
 from torchrl_least.training import (
+    Counters,
     ResumeMismatch,
     RunFinished,
+    begin_run,
     configure_run,
     find_checkpoint,
+    finish_run,
     prepare_run_dir,
     resolve_config,
     save_checkpoint,
@@ -294,3 +299,33 @@ def test_configure_run_exits_on_a_config_error_and_returns_none_when_finished(tm
     with hydra.initialize_config_dir(config_dir=str(CONFIG_DIR), version_base=None):
         cfg = hydra.compose(config_name="sac", overrides=[*ARGS, f"logger.log_dir={run}"])
     assert configure_run(cfg, "sac", lambda c: resolve_config(c, "sac", [*ARGS, f"logger.log_dir={run}"])) is None
+
+
+class _SavingCheckpointer:
+    """What begin_run and finish_run use of a Checkpointer: a folder and a save that records its call."""
+
+    def __init__(self, directory: Path) -> None:
+        self.directory, self.saved = directory, 0
+
+    def save(self, counters, parts, replay_buffer) -> None:
+        self.saved += 1
+
+
+def test_a_run_freezes_what_it_built_for_its_loop_and_unfreezes_it_at_the_end(tmp_path):
+    """Full collections in the loop skip the objects alive at its start; a sweep's next run gets them back."""
+    run = tmp_path / "run"
+    cfg = resolve("td3", *ARGS, f"logger.log_dir={run}")
+    checkpointer = _SavingCheckpointer(run / "checkpoints")
+    assert gc.get_freeze_count() == 0
+    begin_run(cfg, checkpointer)
+    try:
+        frozen = gc.get_freeze_count()
+        cycle = _SavingCheckpointer(run)  # garbage the loop makes in a reference cycle is still collected
+        cycle.itself = cycle
+        collected = weakref.ref(cycle)
+        del cycle
+        gc.collect()
+        assert frozen > 1000 and collected() is None and gc.get_freeze_count() == frozen
+    finally:
+        finish_run(checkpointer, Counters(frames=10), {}, None, None, {})
+    assert gc.get_freeze_count() == 0 and checkpointer.saved == 1 and (run / "config.yaml").exists()

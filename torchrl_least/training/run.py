@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import shlex
@@ -114,6 +115,11 @@ def begin_run(cfg: DictConfig, checkpointer: Checkpointer) -> None:
     past its own (:func:`~torchrl_least.training.loggers.prepare_run_dir`). The log lines of the
     start so far open ``run.log``. A resumed run appends ``frames,buffer_restored``
     to :data:`RESUMES_FILE` (the report marks a run resumed without its buffer).
+
+    It also freezes the objects alive now (``gc.freeze``) until :func:`finish_run`: the ~400k
+    that a recipe's imports and builds leave are long-lived, and each full garbage collection in
+    the loop would walk them all again (0.3–0.4 s each, about 1 % of a TD3 run's loop at one env;
+    ``benchmarks/README.md``).
     """
     resume = getattr(checkpointer, "resume_info", None)
     prepare_run_dir(cfg, None if resume is None else resume[0], getattr(checkpointer, "previous_files", None))
@@ -125,6 +131,7 @@ def begin_run(cfg: DictConfig, checkpointer: Checkpointer) -> None:
             if new:
                 file.write("frames,buffer_restored\n")
             file.write(f"{resume[0]},{int(bool(resume[1]))}\n")
+    gc.freeze()
 
 
 def finish_run(
@@ -142,6 +149,7 @@ def finish_run(
     extended from it logs the same as a run that had the longer budget from the start.
     """
     checkpointer.save(counters, parts, replay_buffer)
+    gc.unfreeze()  # what begin_run froze can be collected again (the next run of a sweep in this process)
     summary = summary() if callable(summary) else summary
     log_metrics(logger, summary, counters.frames)
     log.info("done: %d frames, %d updates, %s", counters.frames, counters.updates, summary)
