@@ -12,7 +12,9 @@ Builds a recipe's training env, policy and collector (no updates, no replay buff
 - ``stand-in hook``: LEAST on with a stand-in value hook writing a constant Q̂ and G (the rule, its
   bookkeeping and the entries, without the networks' forward); a constant Q̂ never falls below
   its own threshold, so this run cuts nothing and its episodes are as long as the ``off`` run's;
-- ``full hook``: LEAST on with the real ``LEASTValueHook``.
+- ``full hook``: LEAST on with the real ``LEASTValueHook``, its forward timed where it runs (the
+  hook row minus that time is what the hook's weights and code cost the rest of the step: the
+  policy, the env and the collector run slower after it, on caches it filled).
 
 A warm-up finishes one episode in every env, so LEAST is active (and may cut) for every timed
 batch; the script fails if it is not, or if the stand-in cut. Batches of ``--frames-per-batch``
@@ -85,6 +87,22 @@ class EntriesOnly(LEAST):
         return next_tensordict
 
 
+class TimedHook(TensorDictModuleBase):
+    """``hook``, with the wall time of each call added to :attr:`seconds` and :attr:`calls`."""
+
+    def __init__(self, hook: TensorDictModuleBase) -> None:
+        super().__init__()
+        self.hook, self.in_keys, self.out_keys = hook, hook.in_keys, hook.out_keys
+        self.seconds, self.calls = 0.0, 0
+
+    def forward(self, tensordict):
+        start = time.perf_counter()
+        out = self.hook(tensordict)
+        self.seconds += time.perf_counter() - start
+        self.calls += 1
+        return out
+
+
 class StopRateOnly(Transform):
     """Declares and writes ``("least", "stop_rate")`` alone (β = 0): the one entry the policy reads."""
 
@@ -137,6 +155,8 @@ def build(algorithm: str, mode: str, args: argparse.Namespace):
             least = EntriesOnly(None, max_episode_steps=least.max_episode_steps)
         if mode == "stand-in hook":
             least.value_hook = ConstantValues()
+        if mode == "full hook":
+            least.value_hook = TimedHook(least.value_hook)
         env.append_transform(least)
     policy = TensorDictSequential(actor, make_noise(cfg, spec, device))
     return iter(make_collector(cfg, env, policy)), least
@@ -174,11 +194,16 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
             next(collector)
             batches += 1
     ms_per_frame = {mode: [] for mode in MODES}
+    timed_hook = built["full hook"][1].value_hook
+    hook_seconds, hook_calls = 0.0, 0
     for repeat in range(args.repeats):
         for mode in MODES if repeat % 2 == 0 else MODES[::-1]:
+            seconds, calls = timed_hook.seconds, timed_hook.calls
             start = time.perf_counter()
             next(collectors[mode])
             ms_per_frame[mode].append((time.perf_counter() - start) / args.frames_per_batch * 1e3)
+            hook_seconds += timed_hook.seconds - seconds
+            hook_calls += timed_hook.calls - calls
     print(f"# {args.algorithm} HalfCheetah-v5 collection, {args.num_envs} env(s), {torch.get_num_threads()} "
           f"thread(s), median of {args.repeats} batches of {args.frames_per_batch} frames")
     medians = {mode: statistics.median(ms_per_frame[mode]) for mode in MODES}
@@ -192,6 +217,9 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
           f"{medians['entries only'] - medians['off']:.3f} + rule {medians['stand-in hook'] - medians['entries only']:.3f}"
           f" + hook {medians['full hook'] - medians['stand-in hook']:.3f}; the full-hook run cut {cuts} episodes")
     print(f"of the entries, the four besides β: {medians['entries only'] - medians['stop rate only']:.3f} ms per frame")
+    hook_own = hook_seconds / (hook_calls * args.num_envs) * 1e3
+    print(f"the hook's forward itself: {hook_seconds / hook_calls * 1e6:.0f} µs a call = {hook_own:.3f} ms per frame "
+          f"(mean over the timed batches); the rest of the hook's row is its effect on the rest of the step")
     return medians
 
 

@@ -376,7 +376,7 @@ def test_collection_overhead_times_an_active_least_in_batched_envs(capsys):
                                         "--max-episode-steps", "10"])
     assert set(medians) == set(collection_overhead.MODES) and all(value > 0 for value in medians.values())
     out = capsys.readouterr().out
-    assert "2 env(s)" in out and "LEAST's cost:" in out
+    assert "2 env(s)" in out and "LEAST's cost:" in out and "the hook's forward itself:" in out
     args = collection_overhead.parse_args(["--num-envs", "2", "--frames-per-batch", "20", "--max-episode-steps", "10"])
     collector, least = collection_overhead.build("td3", "full hook", args)
     assert next(collector).batch_size == (2, 10) and least.value_hook is not None  # two envs stepped together
