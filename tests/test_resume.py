@@ -317,8 +317,17 @@ def test_a_run_freezes_what_it_built_for_its_loop_and_unfreezes_it_at_the_end(tm
     cfg = resolve("td3", *ARGS, f"logger.log_dir={run}")
     checkpointer = _SavingCheckpointer(run / "checkpoints")
     assert gc.get_freeze_count() == 0
-    begin_run(cfg, checkpointer)
+    gc.disable()  # only begin_run's own collection may free the build's garbage below
     try:
+        garbage = _SavingCheckpointer(run)
+        garbage.itself = garbage
+        build_garbage = weakref.ref(garbage)
+        del garbage
+        begin_run(cfg, checkpointer)
+    finally:
+        gc.enable()
+    try:
+        assert build_garbage() is None  # freed before the freeze, not frozen with what is alive
         frozen = gc.get_freeze_count()
         cycle = _SavingCheckpointer(run)  # garbage the loop makes in a reference cycle is still collected
         cycle.itself = cycle

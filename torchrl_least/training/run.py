@@ -116,10 +116,10 @@ def begin_run(cfg: DictConfig, checkpointer: Checkpointer) -> None:
     start so far open ``run.log``. A resumed run appends ``frames,buffer_restored``
     to :data:`RESUMES_FILE` (the report marks a run resumed without its buffer).
 
-    It also freezes the objects alive now (``gc.freeze``) until :func:`finish_run`: the ~400k
-    that a recipe's imports and builds leave are long-lived, and each full garbage collection in
-    the loop would walk them all again (0.3–0.4 s each, about 1 % of a TD3 run's loop at one env;
-    ``benchmarks/README.md``).
+    Last, it collects the build's garbage and freezes the objects alive (``gc.freeze``) until
+    :func:`finish_run`: the ~410k that a recipe's imports and builds leave are long-lived, and
+    each full garbage collection in the loop would walk them all again (0.3–0.4 s each, about 1 %
+    of a TD3 run's loop at one env; ``benchmarks/gc_pauses.py``).
     """
     resume = getattr(checkpointer, "resume_info", None)
     prepare_run_dir(cfg, None if resume is None else resume[0], getattr(checkpointer, "previous_files", None))
@@ -131,6 +131,7 @@ def begin_run(cfg: DictConfig, checkpointer: Checkpointer) -> None:
             if new:
                 file.write("frames,buffer_restored\n")
             file.write(f"{resume[0]},{int(bool(resume[1]))}\n")
+    gc.collect()  # garbage of the build (a restored checkpoint's included) is freed, not frozen with the rest
     gc.freeze()
 
 
