@@ -20,9 +20,9 @@ A warm-up finishes one episode in every env, so LEAST is active (and may cut) fo
 batch; the script fails if it is not, or if the stand-in cut. Batches of ``--frames-per-batch``
 frames are collected in alternating order; the median ms per frame is printed, LEAST's cost per
 frame (full hook − off), and its split: the entries (entries only − off, of which the four
-besides β: entries only − stop rate only), the rule (stand-in − entries only) and the hook's
-forwards (full − stand-in). Cuts shorten episodes, so the full-hook
-run also pays for more resets; its cuts are printed.
+besides β: entries only − stop rate only), the rule (stand-in − entries only) and the hook
+(full − stand-in), beside the hook's forward timed where it runs. Cuts shorten episodes, so the
+full-hook run also pays for more resets; its cuts are printed.
 
     OMP_NUM_THREADS=1 MUJOCO_GL=egl python benchmarks/collection_overhead.py --algorithm td3
     OMP_NUM_THREADS=1 MUJOCO_GL=egl python benchmarks/collection_overhead.py --num-envs 8 --frames-per-batch 1000
