@@ -268,10 +268,17 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--train-frames", type=int, default=20000,
                         help="training budget of each run: more than the window needs (the run is stopped after it)")
     parser.add_argument("--frames-per-batch", type=int, default=200, help="our recipes' collector batch")
+    parser.add_argument("--num-envs", type=int, default=1,
+                        help="our recipes' collector.num_envs (batched envs); the plain loop steps one, so it is "
+                             "left out above one")
     parser.add_argument("--start-timeout", type=float, default=300.0, help="seconds to reach the profiled phase")
     parser.add_argument("--save-raw", type=Path, default=None, help="keep py-spy's raw samples in this folder")
     args = parser.parse_args(argv)
-    args.num_envs = 1
+    if args.num_envs < 1 or args.frames_per_batch % args.num_envs:
+        parser.error(f"--num-envs must be >= 1 and divide --frames-per-batch, got {args.num_envs} and "
+                     f"{args.frames_per_batch}")
+    if args.num_envs > 1 and "plain" in args.runs:
+        parser.error("the plain loop steps one env: with --num-envs above 1, pass --runs off on")
     if args.duration < 5:
         parser.error(f"--duration must be >= 5 s (a few progress readings), got {args.duration}")
     if args.rate < 1 or args.threads < 1:
@@ -293,7 +300,8 @@ def main(argv: list[str] | None = None) -> None:
             profiles[run] = profile_run(run, args, workdir)
     rules = [name for name, _ in ours_rules(ROOT / "recipes" / f"{args.algorithm}_least.py")]
     rules += [name for name, _ in PLAIN_RULES if name not in rules]
-    print(f"\n{throughput.machine()}; {args.algorithm.upper()} on {args.env}, one env, UTD 1, batch 256, "
+    envs = "one env" if args.num_envs == 1 else f"{args.num_envs} batched envs"
+    print(f"\n{throughput.machine()}; {args.algorithm.upper()} on {args.env}, {envs}, UTD 1, batch 256, "
           f"{args.threads} thread(s), py-spy at {args.rate} Hz for {args.duration} s per run\n")
     print(table(profiles, rules))
 

@@ -133,9 +133,14 @@ def test_progress_is_read_from_tqdm_and_from_the_plain_loop():
 
 
 def test_breakdown_rejects_bad_arguments():
-    for argv in (["--duration", "2"], ["--rate", "0"], ["--warmup-frames", "500"], ["--warmup-frames", "1100"]):
+    for argv in (["--duration", "2"], ["--rate", "0"], ["--warmup-frames", "500"], ["--warmup-frames", "1100"],
+                 ["--num-envs", "3"], ["--num-envs", "8", "--frames-per-batch", "1000"]):  # 3 ∤ 200; plain at 8 envs
         with pytest.raises(SystemExit):
             breakdown.parse_args(argv)
+    args = breakdown.parse_args(["--num-envs", "8", "--frames-per-batch", "1000", "--warmup-frames", "8000",
+                                 "--runs", "off", "on"])
+    command = breakdown.throughput.recipe_command("td3", True, args, Path("log"), threads=args.threads)
+    assert "collector.num_envs=8" in command and "least.init_episodes=8" in command
 
 
 def test_plain_loop_progress_every_must_not_be_negative():
