@@ -301,6 +301,10 @@ def test_configure_run_exits_on_a_config_error_and_returns_none_when_finished(tm
     assert configure_run(cfg, "sac", lambda c: resolve_config(c, "sac", [*ARGS, f"logger.log_dir={run}"])) is None
 
 
+class _Node:
+    """An object that can sit in a reference cycle and be watched through a weak reference."""
+
+
 class _SavingCheckpointer:
     """What begin_run and finish_run use of a Checkpointer: a folder and a save that records its call."""
 
@@ -319,7 +323,7 @@ def test_a_run_freezes_what_it_built_for_its_loop_and_unfreezes_it_at_the_end(tm
     assert gc.get_freeze_count() == 0
     gc.disable()  # only begin_run's own collection may free the build's garbage below
     try:
-        garbage = _SavingCheckpointer(run)
+        garbage = _Node()
         garbage.itself = garbage
         build_garbage = weakref.ref(garbage)
         del garbage
@@ -329,7 +333,7 @@ def test_a_run_freezes_what_it_built_for_its_loop_and_unfreezes_it_at_the_end(tm
     try:
         assert build_garbage() is None  # freed before the freeze, not frozen with what is alive
         frozen = gc.get_freeze_count()
-        cycle = _SavingCheckpointer(run)  # garbage the loop makes in a reference cycle is still collected
+        cycle = _Node()  # garbage the loop makes in a reference cycle is still collected
         cycle.itself = cycle
         collected = weakref.ref(cycle)
         del cycle
