@@ -340,7 +340,12 @@ def table(args: argparse.Namespace) -> None:
             paired = paired_ratios(runs, results[(who, algorithm, False, precision)])
             what = "LEAST" if who == "ours" else "LEAST's value forwards"
             print(f"{LABELS.get(who, who)} {algorithm.upper()}, {what} on / off repeat by repeat: "
-                  f"{' '.join(f'{ratio:.3f}' for ratio in paired)}; median {statistics.median(paired):.3f}")
+                  f"{' '.join(f'{ratio:.3f}' for ratio in paired)}; {pair_summary(paired)}")
+        elif who == "ours" and precision == "fp32" and ("plain", algorithm, False, "fp32") in results:
+            # ours and the plain loop ran in the same repeat: the pair shares that repeat's machine load
+            paired = paired_ratios(runs, results[("plain", algorithm, False, "fp32")])
+            print(f"ours {algorithm.upper()} / plain loop repeat by repeat: "
+                  f"{' '.join(f'{ratio:.3f}' for ratio in paired)}; {pair_summary(paired)}")
 
 
 def paired_ratios(on: list[Run], off: list[Run]) -> list[float]:
@@ -353,6 +358,22 @@ def paired_ratios(on: list[Run], off: list[Run]) -> list[float]:
     if len(on) != len(off):
         raise ValueError(f"on and off need one run per repeat each, got {len(on)} and {len(off)}")
     return [on_run.fps / off_run.fps for on_run, off_run in zip(on, off, strict=True)]
+
+
+def pair_summary(ratios: list[float]) -> str:
+    """The median of repeat-by-repeat ratios, and their mean with its standard error (from two pairs on).
+
+    Examples:
+        >>> pair_summary([0.9, 1.0, 1.1])
+        'median 1.000, mean 1.000 ± 0.058'
+        >>> pair_summary([0.95])
+        'median 0.950'
+    """
+    text = f"median {statistics.median(ratios):.3f}"
+    if len(ratios) > 1:
+        error = statistics.stdev(ratios) / len(ratios) ** 0.5
+        text += f", mean {statistics.fmean(ratios):.3f} ± {error:.3f}"
+    return text
 
 
 def multirun(args: argparse.Namespace) -> None:

@@ -179,11 +179,26 @@ def test_throughput_pairs_each_repeats_on_with_its_off(monkeypatch, capsys):
         next(on_fps if least else off_fps), 1.0))
     throughput.table(throughput.parse_args(["--algorithms", "td3", "--repeats", "2", "--no-sb3", "--no-plain"]))
     out = capsys.readouterr().out
-    assert "ours TD3, LEAST on / off repeat by repeat: 0.900 1.500; median 1.200" in out
+    assert "ours TD3, LEAST on / off repeat by repeat: 0.900 1.500; median 1.200, mean 1.200 ± 0.300" in out
+    assert "/ plain loop repeat by repeat" not in out  # --no-plain: no plain runs to pair with
     assert "a one-thread 256³ matmul took" in out  # how busy the machine was, before and after
     assert "| ours TD3 + LEAST | 105.0 |  |  | 1.167 |" in out  # the medians' ratio, beside the pairs'
     with pytest.raises(ValueError, match="one run per repeat"):
         throughput.paired_ratios([throughput.Run(1.0, 1.0)], [])
+
+
+def test_throughput_pairs_ours_with_the_plain_loop_of_the_same_repeat(monkeypatch, capsys):
+    """Ours / plain loop repeat by repeat, as on / off is: a drift in machine load cancels within a repeat."""
+    fps = {("ours", False): iter([110.0, 90.0, 100.0]), ("plain", False): iter([100.0, 100.0, 100.0]),
+           ("ours", True): iter([99.0] * 3), ("plain", True): iter([98.0] * 3)}
+    monkeypatch.setitem(throughput.RUNNERS, "plain", lambda algorithm, args, workdir, least: throughput.Run(
+        next(fps[("plain", least)]), 1.0))
+    monkeypatch.setattr(throughput, "run_recipe", lambda algorithm, least, args, workdir, precision: throughput.Run(
+        next(fps[("ours", least)]), 1.0))
+    throughput.table(throughput.parse_args(["--algorithms", "td3", "--repeats", "3", "--no-sb3"]))
+    out = capsys.readouterr().out
+    assert "ours TD3 / plain loop repeat by repeat: 1.100 0.900 1.000; median 1.000, mean 1.000 ± 0.058" in out
+    assert out.count("/ plain loop repeat by repeat") == 1  # LEAST on is paired with its off, not the plain loop
 
 
 @pytest.mark.parametrize("choice", list(threads.CHOICES))
