@@ -25,6 +25,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 from torchrl.objectives import SACLoss, SoftUpdate, group_optimizers
 
+from torchrl_least.modules import TanhNormalSampler
 from torchrl_least.training import (
     OBSERVATION_KEY,
     BatchMetrics,
@@ -136,7 +137,8 @@ def main(cfg: DictConfig) -> None:
     shadow = least.shadow_view() if least is not None else None
     # LEAST: extra Gaussian action noise, σ* = 0, raised with the stop rate β (zero without LEAST).
     noise = make_noise(cfg, action_spec, device)
-    policy = TensorDictSequential(actor, noise)
+    # The actor's random draw, without building its TanhNormal at every step (the same actions, bit for bit).
+    policy = TensorDictSequential(TanhNormalSampler(actor), noise)
     replay_buffer = make_replay_buffer(cfg)
     stored_keys = replay_keys(loss_module)  # what the loss reads; the rest of a batch stays out of the replay
 
