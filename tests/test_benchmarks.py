@@ -25,6 +25,7 @@ import gc_pauses  # noqa: E402
 import layer_forms  # noqa: E402
 import least_overhead  # noqa: E402
 import plain_loop  # noqa: E402
+import policy_draw  # noqa: E402
 import threads  # noqa: E402
 import throughput  # noqa: E402
 import update_device_check  # noqa: E402
@@ -449,3 +450,25 @@ def test_gc_pauses_runs_the_recipe_with_its_freeze_and_without(capsys):
     assert "| freeze |" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         gc_pauses.parse_args(["--train-frames", "150", "--frames-per-batch", "100"])
+
+
+def test_policy_draw_times_the_actor_and_the_sampler_on_the_same_draws(capsys):
+    """A tiny run: both modules timed at each batch, after the check that they draw the same actions."""
+    results = policy_draw.main(["--batches", "1", "3", "--calls", "5", "--repeats", "2"])
+    assert set(results) == {1, 3} and all(set(times) == {"actor", "sampler"} for times in results.values())
+    assert all(value > 0.0 for times in results.values() for value in times.values())
+    assert "| 3 |" in capsys.readouterr().out
+
+
+def test_policy_draw_times_the_call_inside_the_sac_recipe():
+    """One tiny pair of recipe runs: every training frame's policy call timed, for the actor and the sampler."""
+    loop = policy_draw.in_loop(pairs=1, train_frames=20, warmup_frames=100)
+    assert set(loop) == {"actor", "sampler"}
+    assert all(len(values) == 1 and values[0] > 0.0 for values in loop.values())
+
+
+def test_policy_draw_rejects_bad_arguments():
+    for argv in (["--calls", "0"], ["--repeats", "0"], ["--batches", "0"], ["--in-loop", "-1"],
+                 ["--in-loop-frames", "0"], ["--in-loop-warmup", "0"]):
+        with pytest.raises(SystemExit):
+            policy_draw.parse_args(argv)
