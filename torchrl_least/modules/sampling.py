@@ -18,11 +18,12 @@ class TanhNormalSampler(TensorDictModuleBase):
     """Draws a TorchRL ``ProbabilisticActor``'s ``TanhNormal`` action as the actor does, in less Python.
 
     At every env step the actor builds a ``TanhNormal`` to draw one action (argument checks,
-    a ``Normal``, an ``Independent``, the transformed distribution): about 0.2 ms of Python per
-    call at batch 1, more than its 256-256 network. This module runs the actor's own network,
-    the draw of ``Normal.rsample`` (a standard normal ε of the loc's shape, ``loc + ε·scale``) and
-    the distribution's own tanh (and affine) transforms, so the action, the ``loc`` and ``scale``
-    it writes, and the random stream after it are the actor's, bit for bit. Under any other
+    a ``Normal``, an ``Independent``, the transformed distribution), which at batch 1 costs more
+    Python than its 256-256 network costs arithmetic (``benchmarks/policy_draw.py``). This module
+    runs the actor's own network, the draw of ``Normal.rsample`` (a standard normal ε of the
+    loc's shape, ``loc + ε·scale``) and the distribution's own tanh (and affine) transforms, so
+    the action, the ``loc`` and ``scale`` it writes, and the random stream after it are the
+    actor's, bit for bit. Under any other
     interaction type (evaluation's deterministic mode) or with gradients enabled, it calls the
     actor itself. It holds the actor as a submodule and no state of its own.
 
