@@ -87,17 +87,17 @@ class EntriesOnly(LEAST):
         return next_tensordict
 
 
-class TimedHook(TensorDictModuleBase):
-    """``hook``, with the wall time of each call added to :attr:`seconds` and :attr:`calls`."""
+class TimedModule(TensorDictModuleBase):
+    """``module``, with the wall time of each call added to :attr:`seconds` and :attr:`calls`."""
 
-    def __init__(self, hook: TensorDictModuleBase) -> None:
+    def __init__(self, module: TensorDictModuleBase) -> None:
         super().__init__()
-        self.hook, self.in_keys, self.out_keys = hook, hook.in_keys, hook.out_keys
+        self.module, self.in_keys, self.out_keys = module, module.in_keys, module.out_keys
         self.seconds, self.calls = 0.0, 0
 
     def forward(self, tensordict):
         start = time.perf_counter()
-        out = self.hook(tensordict)
+        out = self.module(tensordict)
         self.seconds += time.perf_counter() - start
         self.calls += 1
         return out
@@ -156,7 +156,7 @@ def build(algorithm: str, mode: str, args: argparse.Namespace):
         if mode == "stand-in hook":
             least.value_hook = ConstantValues()
         if mode == "full hook":
-            least.value_hook = TimedHook(least.value_hook)
+            least.value_hook = TimedModule(least.value_hook)
         env.append_transform(least)
     policy = TensorDictSequential(actor, make_noise(cfg, spec, device))
     return iter(make_collector(cfg, env, policy)), least

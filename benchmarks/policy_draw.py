@@ -115,28 +115,19 @@ def same_draws(actor, sampler, batch: int = 4) -> bool:
 
 def recipe_worker(module: str, log_dir: Path, train_frames: int, warmup_frames: int) -> None:
     """Runs the SAC recipe with its collection actor (``module``) in a timer; prints the µs per call as JSON."""
-    from tensordict.nn import TensorDictModuleBase
+    from collection_overhead import TimedModule  # this script's folder is on sys.path
 
     import torchrl_least.modules
 
-    calls, seconds = [0], [0.0]
+    timed: list[TimedModule] = []
 
-    class Timed(TensorDictModuleBase):
-        def __init__(self, inner):
-            super().__init__()
-            self.inner, self.in_keys, self.out_keys = inner, inner.in_keys, inner.out_keys
-
-        def forward(self, tensordict):
-            start = time.perf_counter()
-            out = self.inner(tensordict)
-            seconds[0] += time.perf_counter() - start
-            calls[0] += 1
-            return out
+    def timed_actor(actor):
+        timed.append(TimedModule(actor if module == "actor" else sampler(actor)))
+        return timed[-1]
 
     sampler = torchrl_least.modules.TanhNormalSampler
     # the recipe imports the name when it runs, so it gets this wrapped builder
-    torchrl_least.modules.TanhNormalSampler = (lambda actor: Timed(actor)) if module == "actor" else (
-        lambda actor: Timed(sampler(actor)))
+    torchrl_least.modules.TanhNormalSampler = timed_actor
     sys.argv = ["sac_least.py", "env.name=HalfCheetah-v5", "seed=0", f"collector.total_frames={warmup_frames + train_frames}",
                 f"collector.init_random_frames={warmup_frames}",
                 f"collector.frames_per_batch={math.gcd(warmup_frames, train_frames)}", "optim.utd_ratio=1.0",
@@ -144,7 +135,8 @@ def recipe_worker(module: str, log_dir: Path, train_frames: int, warmup_frames: 
                 "logger.eval_every=0", "logger.log_every=1000000", "checkpoint.every=0",
                 f"hydra.run.dir={log_dir / 'hydra'}", "num_threads=1"]
     runpy.run_path(str(ROOT / "recipes" / "sac_least.py"), run_name="__main__")
-    print(json.dumps({"calls": calls[0], "us_per_call": seconds[0] / max(calls[0], 1) * 1e6}), flush=True)
+    calls, seconds = sum(t.calls for t in timed), sum(t.seconds for t in timed)
+    print(json.dumps({"calls": calls, "us_per_call": seconds / max(calls, 1) * 1e6}), flush=True)
 
 
 def in_loop(pairs: int, train_frames: int, warmup_frames: int = 1000) -> dict[str, list[float]]:

@@ -117,9 +117,9 @@ def begin_run(cfg: DictConfig, checkpointer: Checkpointer) -> None:
     to :data:`RESUMES_FILE` (the report marks a run resumed without its buffer).
 
     Last, it collects the build's garbage and freezes the objects alive (``gc.freeze``) until
-    :func:`finish_run`: the ~410k that a recipe's imports and builds leave are long-lived, and
-    each full garbage collection in the loop would walk them all again (0.3–0.4 s each, about 1 %
-    of a TD3 run's loop at one env; ``benchmarks/gc_pauses.py``).
+    :func:`finish_run`: the objects a recipe's imports and builds leave are long-lived, and each
+    full garbage collection in the loop would walk them all again (``benchmarks/gc_pauses.py``
+    measures what that costs).
     """
     resume = getattr(checkpointer, "resume_info", None)
     prepare_run_dir(cfg, None if resume is None else resume[0], getattr(checkpointer, "previous_files", None))
